@@ -1,0 +1,89 @@
+"""Core subcommands: solve, verify, plot, reproduce-paper."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from armtraj.cli import EXIT_INFEASIBLE, EXIT_OK, UsageError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("solve", help="solve a problem file with the exact OCP")
+    p.add_argument("problem", help="armtraj.problem/1 JSON file")
+    p.add_argument("-o", "--out", required=True, help="trajectory JSON to write")
+    p.add_argument("--starts", type=int, default=1, help="multi-start count (default 1)")
+    p.add_argument("--plot", help="also write a figure (PNG)")
+    p.set_defaults(handler=_solve)
+
+    p = sub.add_parser("verify", help="check a trajectory in continuous time; prints JSON")
+    p.add_argument("problem")
+    p.add_argument("trajectory")
+    p.set_defaults(handler=_verify)
+
+    p = sub.add_parser("plot", help="draw a trajectory like the paper's Fig. 4")
+    p.add_argument("problem")
+    p.add_argument("trajectory")
+    p.add_argument("-o", "--out", required=True, help="PNG to write")
+    p.set_defaults(handler=_plot)
+
+    p = sub.add_parser("reproduce-paper", help="solve the paper's four cases (Table 2)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--starts", type=int, default=4, help="multi-start count (default 4)")
+    p.set_defaults(handler=_reproduce)
+
+
+def _solve(args: argparse.Namespace) -> int:
+    from armtraj.exact import solve
+    from armtraj.problem import Problem
+    from armtraj.verify import verify
+
+    if args.starts < 1:
+        raise UsageError(f"--starts: must be at least 1, got {args.starts}")
+    problem = Problem.load(args.problem)
+    traj = solve(problem, starts=args.starts)
+    report = verify(problem, traj)
+    traj.extra["verify"] = report.to_dict()
+    traj.save(args.out)
+    if args.plot:
+        from armtraj.plotting import plot_trajectory
+
+        plot_trajectory(problem, traj, args.plot)
+    summary = {
+        "status": traj.status,
+        "t_f": traj.t_f if len(traj.t) else None,
+        "feasible": report.feasible,
+        "solve_time_s": round(traj.solve_time_s, 4),
+        "iterations": traj.iterations,
+        "message": traj.message,
+    }
+    print(json.dumps(summary))
+    return EXIT_OK if traj.status == "ok" and report.feasible else EXIT_INFEASIBLE
+
+
+def _verify(args: argparse.Namespace) -> int:
+    from armtraj.problem import Problem
+    from armtraj.trajectory import Trajectory
+    from armtraj.verify import verify
+
+    report = verify(Problem.load(args.problem), Trajectory.load(args.trajectory))
+    print(json.dumps(report.to_dict(), indent=2))
+    return EXIT_OK if report.feasible else EXIT_INFEASIBLE
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from armtraj.plotting import plot_trajectory
+    from armtraj.problem import Problem
+    from armtraj.trajectory import Trajectory
+
+    plot_trajectory(Problem.load(args.problem), Trajectory.load(args.trajectory), args.out)
+    return EXIT_OK
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from armtraj.paper import reproduce_paper
+
+    rows = reproduce_paper(args.out, starts=args.starts)
+    for row in rows:
+        print(json.dumps(row))
+    return EXIT_OK if all(r["feasible"] for r in rows) else EXIT_INFEASIBLE

@@ -1,0 +1,169 @@
+"""Obstacle geometry: the robot's body profile and circles, with exact clearance measures.
+
+Everything here is vectorised numpy on batches of arm poses, used by the verifier, the
+samplers and the initial-guess planner. The OCP states the same conditions smoothly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from armtraj.arm import MOUNT_RADIUS, Arm, joint_positions_np
+
+#: Eq. 8 of the paper in the shoulder frame (constant term dropped), highest power first.
+HERA_PROFILE = (1e3 * 9.2620, 1e3 * 8.1510, 1e3 * 2.33488, 1e3 * 0.2018, -1e3 * 0.0059, -0.5, 0.0)
+HERA_X_RANGE = (-0.35, 0.05)
+
+
+@dataclass(frozen=True)
+class Body:
+    """A body profile y = poly(x) on x_range; the arm must stay above it there."""
+
+    poly: tuple[float, ...]  #: polynomial coefficients, highest power first
+    x_range: tuple[float, float]  #: (lo, hi) where the profile applies (m)
+    name: str | None = None  #: "hera" for the preset
+
+    def height(self, x: np.ndarray) -> np.ndarray:
+        return np.polyval(np.asarray(self.poly), x)
+
+    def to_json(self) -> str | dict:
+        if self.name == "hera":
+            return "hera"
+        return {"poly": list(self.poly), "x_range": list(self.x_range)}
+
+
+def hera_body() -> Body:
+    return Body(poly=HERA_PROFILE, x_range=HERA_X_RANGE, name="hera")
+
+
+def segment_point_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Exact distance from points c to segments [a, b]; broadcasting over leading axes."""
+    ab = b - a
+    denom = np.maximum((ab * ab).sum(-1), 1e-300)
+    lam = np.clip(((c - a) * ab).sum(-1) / denom, 0.0, 1.0)
+    closest = a + lam[..., None] * ab
+    return np.linalg.norm(c - closest, axis=-1)
+
+
+def circle_gaps(arm: Arm, q: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """Distance from every link to every circle minus its radius: (..., n_links, n_circles)."""
+    circles = np.asarray(circles, float).reshape(-1, 3)
+    p = joint_positions_np(arm, q)  # (..., n+1, 2)
+    a, b = p[..., :-1, None, :], p[..., 1:, None, :]
+    centres = circles[:, :2]
+    return segment_point_distance(a, b, centres) - circles[:, 2]
+
+
+def _segment_body_gap(body: Body, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Exact min over each segment's points with x in range of y - profile(x); +inf if none.
+
+    Along a segment x, y are linear in s in [0, 1], so the gap is a polynomial in s and its
+    minimum lies at an end of the admissible interval or at a real root of its derivative.
+    """
+    a = a.reshape(-1, 2)
+    b = b.reshape(-1, 2)
+    lo, hi = body.x_range
+    dx = b[:, 0] - a[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_lo = (lo - a[:, 0]) / dx
+        s_hi = (hi - a[:, 0]) / dx
+    s0 = np.where(dx > 0, s_lo, s_hi)
+    s1 = np.where(dx > 0, s_hi, s_lo)
+    flat = np.abs(dx) < 1e-15
+    inside = (a[:, 0] >= lo) & (a[:, 0] <= hi)
+    empty = np.where(flat, ~inside, (s0 > 1.0) | (s1 < 0.0))
+    s0 = np.where(flat, 0.0, np.clip(s0, 0.0, 1.0))
+    s1 = np.where(flat, 1.0, np.clip(s1, 0.0, 1.0))
+
+    poly = np.asarray(body.poly, float)
+    # gap(s) = (a_y + s dy) - P(a_x + s dx), as polynomial coefficients in s per segment.
+    m = len(a)
+    deg = len(poly) - 1
+    coeffs = np.zeros((m, deg + 1))
+    base = np.stack([dx, a[:, 0]], axis=1)  # (x as polynomial in s): dx s + a_x
+    power = np.zeros((m, deg + 1))
+    power[:, -1] = 1.0
+    for k, c in enumerate(poly[::-1]):  # c is the coefficient of x^k
+        if k > 0:
+            power = _poly_mul_linear(power, base)
+        coeffs -= c * power
+    coeffs[:, -2] += b[:, 1] - a[:, 1]
+    coeffs[:, -1] += a[:, 1]
+
+    candidates = [s0, s1]
+    deriv = coeffs[:, :-1] * np.arange(deg, 0, -1)
+    roots = _batch_real_roots(deriv)
+    roots = np.where((roots >= s0[:, None]) & (roots <= s1[:, None]), roots, s0[:, None])
+    s_all = np.concatenate([np.stack(candidates, 1), roots], axis=1)
+    values = _batch_polyval(coeffs, s_all).min(axis=1)
+    return np.where(empty, np.inf, values)
+
+
+def _poly_mul_linear(p: np.ndarray, lin: np.ndarray) -> np.ndarray:
+    """Multiply polynomials p (m, d+1, highest first; top coefficient unused) by (u s + v)."""
+    out = np.zeros_like(p)
+    out[:, :-1] += p[:, 1:] * lin[:, :1]
+    out += p * lin[:, 1:]
+    return out
+
+
+def _batch_real_roots(coeffs: np.ndarray) -> np.ndarray:
+    """Real parts of the roots of each row's polynomial (NaN where complex or degenerate)."""
+    m, d1 = coeffs.shape
+    deg = d1 - 1
+    out = np.full((m, deg), np.nan)
+    lead = coeffs[:, 0]
+    ok = np.abs(lead) > 1e-14 * np.maximum(np.abs(coeffs).max(1), 1e-300)
+    if deg >= 1 and ok.any():
+        c = coeffs[ok] / lead[ok, None]
+        comp = np.zeros((c.shape[0], deg, deg))
+        comp[:, 0, :] = -c[:, 1:]
+        if deg > 1:
+            comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
+        eig = np.linalg.eigvals(comp)
+        real = np.where(np.abs(eig.imag) < 1e-9, eig.real, np.nan)
+        out[ok] = real
+    bad = ~ok
+    if bad.any():  # lower-degree leading terms: fall back to numpy per row
+        for i in np.flatnonzero(bad):
+            r = np.roots(np.trim_zeros(coeffs[i], "f")) if np.any(coeffs[i]) else []
+            r = [x.real for x in np.atleast_1d(r) if abs(x.imag) < 1e-9]
+            out[i, : len(r)] = r[:deg]
+    return np.nan_to_num(out, nan=-1.0)
+
+
+def _batch_polyval(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(s)
+    for k in range(coeffs.shape[1]):
+        out = out * s + coeffs[:, k : k + 1]
+    return out
+
+
+def body_gaps(arm: Arm, q: np.ndarray, body: Body) -> np.ndarray:
+    """Exact vertical gap of every link above the body profile: (..., n_links).
+
+    Link 1's first MOUNT_RADIUS metres (the mount) are exempt; +inf where a link has no point
+    over the profile's x range.
+    """
+    p = joint_positions_np(arm, q)
+    lead = q.shape[:-1] if np.ndim(q) > 1 else ()
+    a = p[..., :-1, :].copy()
+    b = p[..., 1:, :]
+    # Start link 1 at the mount's edge.
+    direction = (b[..., 0, :] - a[..., 0, :]) / arm.lengths[0]
+    a[..., 0, :] = direction * MOUNT_RADIUS
+    gaps = _segment_body_gap(body, a, b)
+    return gaps.reshape(lead + (arm.n,))
+
+
+def pose_clearance(arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | None) -> np.ndarray:
+    """Smallest gap of a batch of poses to any circle or the body: (...,). +inf if no obstacle."""
+    q = np.asarray(q, float)
+    gaps = np.full(q.shape[:-1], np.inf)
+    if len(np.asarray(circles).reshape(-1, 3)):
+        gaps = np.minimum(gaps, circle_gaps(arm, q, circles).min(axis=(-1, -2)))
+    if body is not None:
+        gaps = np.minimum(gaps, body_gaps(arm, q, body).min(axis=-1))
+    return gaps

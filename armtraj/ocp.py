@@ -1,0 +1,354 @@
+"""The exact minimum-time OCP, built once per problem structure and solved for many tasks.
+
+Discretisation (chosen by measurement, see ``bench/bench_discretisation.py``):
+
+- ``N`` uniform intervals of length ``h = t_f / N`` with piecewise-constant torque: exactly
+  what a robot executes and what the verifier simulates.
+- Multiple shooting with ``substeps`` RK4 steps per interval. Joint speeds (and the tool speed)
+  are bounded at the knots *and* at every inner RK4 step, with a small back-off, because a
+  large constant torque makes the speed bulge between knots.
+- Circles: a separating line per (interval, link, circle), parameterised by its normal's
+  angle. It must keep the link's end points at both ends of the interval at least
+  ``r + clearance`` away, so the convex hull of the two link poses is collision-free; the arm
+  sweeps that hull up to an O(h^2) sagitta well inside the clearance. Exact and smooth, and a
+  fast arm cannot jump over a small circle between two knots.
+- Body: sample points along each link stay ``clearance`` above the profile where their x is
+  in its range (the requirement falls off steeply outside, so it never binds there).
+
+Start, goal, limits and joint limits enter as variable bounds, circles, clearance and the
+tool-speed limit as parameters, so one built solver serves every task of its structure.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from armtraj.arm import MOUNT_RADIUS, Arm
+from armtraj.geometry import Body
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
+
+IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+IPOPT_INFEASIBLE = {"Infeasible_Problem_Detected"}
+
+
+@dataclass(frozen=True)
+class OCPConfig:
+    """Discretisation and solver settings of the exact OCP."""
+
+    N: int = 50  #: number of intervals (piecewise-constant torque)
+    substeps: int = 2  #: integrator steps per interval; speeds are bounded at each of them
+    integrator: str = "rk4"  #: "rk4" or "midpoint" (explicit RK2)
+    body_points: int = 7  #: sample points per link for the body profile
+    speed_backoff: float = 2e-4  #: relative margin on speed limits inside the OCP
+    torque_weight: float = 1e-4  #: weight (s) of mean squared scaled torque: picks a smooth optimum
+    max_iter: int = 1000  #: IPOPT iteration cap
+    tol: float = 1e-8  #: IPOPT convergence tolerance
+    max_cpu_time: float = 60.0  #: per-solve time limit (s); past it the solve is `failed`
+    t_max: float = 10.0  #: upper bound on t_f (s)
+
+    def __post_init__(self) -> None:
+        if self.N < 2 or self.substeps < 1 or self.body_points < 2:
+            raise ValueError("OCPConfig: N >= 2, substeps >= 1 and body_points >= 2 required")
+        if not 0 <= self.speed_backoff < 0.1:
+            raise ValueError("OCPConfig.speed_backoff: must be in [0, 0.1)")
+        if self.integrator not in ("rk4", "midpoint"):
+            raise ValueError(f"OCPConfig.integrator: 'rk4' or 'midpoint', got {self.integrator!r}")
+
+
+@dataclass(frozen=True)
+class Structure:
+    """What fixes the shape of the NLP; tasks that share it share one built solver."""
+
+    arm: Arm
+    n_circles: int
+    body: Body | None
+    tool_limit: bool
+
+    @classmethod
+    def of(cls, problem: Problem) -> Structure:
+        arm = replace(problem.arm, joint_limits=None)  # joint limits are bounds, not structure
+        return cls(arm, len(problem.circles), problem.body, problem.tool_speed_limit is not None)
+
+
+@dataclass
+class Guess:
+    """An initial guess on the OCP grid (knots) and, optionally, IPOPT multipliers."""
+
+    t_f: float
+    q: np.ndarray  #: (N+1) x n
+    qd: np.ndarray  #: (N+1) x n
+    tau: np.ndarray  #: N x n
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+
+
+def _soft_body_height(body: Body, x):
+    """The body's height, continued by a steep drop outside its x range so it never binds there."""
+    lo, hi = body.x_range
+    xc = ca.fmin(ca.fmax(x, lo), hi)
+    height = 0
+    for c in body.poly:
+        height = height * xc + c
+    return height - 20.0 * (ca.fmax(x - hi, 0) + ca.fmax(lo - x, 0))
+
+
+class MinTimeOCP:
+    """The NLP for one structure, with an IPOPT solver built once and reused per task."""
+
+    def __init__(self, structure: Structure, config: OCPConfig | None = None, **ipopt: object):
+        self.structure = structure
+        self.config = config or OCPConfig()
+        arm = structure.arm
+        model = arm.model
+        n, N, M, C = arm.n, self.config.N, self.config.substeps, structure.n_circles
+        self.n, self.N, self.M, self.K = n, N, M, N * M
+        tau_max = np.asarray(arm.torque_limit)
+
+        # --- one RK4 step under constant torque ---------------------------------------------
+        x = ca.SX.sym("x", 2 * n)
+        u = ca.SX.sym("u", n)
+        dt = ca.SX.sym("dt")
+        if self.config.integrator == "rk4":
+            k1 = model.ode(x, u * tau_max)
+            k2 = model.ode(x + dt / 2 * k1, u * tau_max)
+            k3 = model.ode(x + dt / 2 * k2, u * tau_max)
+            k4 = model.ode(x + dt * k3, u * tau_max)
+            x_end = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        else:  # explicit midpoint (RK2)
+            k1 = model.ode(x, u * tau_max)
+            x_end = x + dt * model.ode(x + dt / 2 * k1, u * tau_max)
+        self.step = ca.Function("step", [x, u, dt], [x_end])
+
+        # --- decision variables: states at every RK4 node, knots every M nodes ---------------
+        K = N * M
+        T = ca.SX.sym("T")
+        X = ca.SX.sym("X", 2 * n, K + 1)
+        U = ca.SX.sym("U", n, N)
+        TH = ca.SX.sym("TH", n * C, N)
+        P_circ = ca.SX.sym("circles", 3, C)
+        P_clear = ca.SX.sym("clearance")
+        P_tool = ca.SX.sym("tool_limit")
+        params = [ca.vec(P_circ), P_clear] + ([P_tool] if structure.tool_limit else [])
+
+        g = []
+        self._g_kinds: list[tuple[str, int]] = []
+
+        def add(expr, kind: str) -> None:
+            g.append(ca.vec(expr))
+            self._g_kinds.append((kind, expr.numel()))
+
+        U_nodes = ca.horzcat(*[U[:, k] for k in range(N) for _ in range(M)])  # per RK4 step
+        x_next = self.step.map(K)(X[:, :K], U_nodes, ca.repmat(T / K, 1, K))
+        add(x_next - X[:, 1:], "dynamics")
+        knots = X[:n, ::M]  # q at the N+1 knots
+
+        # Circles: per interval, link and circle, a separating normal for both knot poses.
+        if C:
+            qa, qb = ca.SX.sym("qa", n), ca.SX.sym("qb", n)
+            th = ca.SX.sym("th", n * C)
+            circ = ca.SX.sym("c", 3, C)
+            clear = ca.SX.sym("clear")
+            pa, pb = model.joint_positions(qa), model.joint_positions(qb)
+            rows = []
+            for i in range(n):
+                for j in range(C):
+                    normal = ca.vertcat(ca.cos(th[i * C + j]), ca.sin(th[i * C + j]))
+                    for pose in (pa, pb):
+                        for end in (i, i + 1):
+                            gap = ca.dot(normal, pose[:, end] - circ[:2, j]) - circ[2, j]
+                            rows.append(gap - clear)
+            sep = ca.Function("separation", [qa, qb, th, circ, clear], [ca.vertcat(*rows)])
+            add(sep.map(N)(knots[:, :N], knots[:, 1:], TH, P_circ, P_clear), "nonneg")
+
+        # Body: sample points on every link at every knot.
+        if structure.body is not None:
+            qa = ca.SX.sym("q", n)
+            pose = model.joint_positions(qa)
+            rows = []
+            for i in range(n):
+                a, b = pose[:, i], pose[:, i + 1]
+                if i == 0:  # link 1 starts at the mount's edge
+                    a = a + (b - a) * (MOUNT_RADIUS / arm.lengths[0])
+                for s in np.linspace(0.0, 1.0, self.config.body_points):
+                    pt = a + s * (b - a)
+                    rows.append(pt[1] - _soft_body_height(structure.body, pt[0]))
+            above = ca.Function("above_body", [qa], [ca.vertcat(*rows)])
+            add(above.map(N + 1)(knots) - P_clear, "nonneg")
+
+        # Tool speed at every RK4 node.
+        if structure.tool_limit:
+            xs = ca.SX.sym("x", 2 * n)
+            v = model.tool_velocity(xs[:n], xs[n:])
+            speed2 = ca.Function("tool_speed2", [xs], [ca.dot(v, v)])
+            add(speed2.map(K + 1)(X) - P_tool**2, "nonpos")
+
+        # Node-major layout: each node's state, each interval's torque, contiguous.
+        w = ca.vertcat(T, ca.vec(X), ca.vec(U), ca.vec(TH))
+        objective = T + self.config.torque_weight * ca.sumsqr(U) / (n * N)
+        nlp = {"x": w, "f": objective, "g": ca.vertcat(*g), "p": ca.vertcat(*params)}
+        opts = {
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "print_time": False,
+            "ipopt.max_iter": self.config.max_iter,
+            "ipopt.tol": self.config.tol,
+            "ipopt.max_cpu_time": self.config.max_cpu_time,
+            "ipopt.mu_strategy": "adaptive",
+            "error_on_fail": False,
+        }
+        opts.update({f"ipopt.{k}": v for k, v in ipopt.items()})
+        self.solver = ca.nlpsol("armtraj_ocp", "ipopt", nlp, opts)
+        self.n_w = w.numel()
+        self.n_g = sum(size for _, size in self._g_kinds)
+        self._n_theta = TH.numel()
+
+    # ------------------------------------------------------------------------------------
+    def pack(self, t_f: float, x_nodes: np.ndarray, u: np.ndarray, theta: np.ndarray):
+        """Decision vector from t_f, node states (K+1) x 2n, scaled torques N x n, normals."""
+        return np.concatenate([[t_f], x_nodes.ravel(), u.ravel(), theta.T.ravel()])
+
+    def unpack(self, w: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """t_f, node states (K+1) x 2n and scaled torques N x n from a decision vector."""
+        n, N, K = self.n, self.N, self.K
+        w = np.asarray(w, float).ravel()
+        nx = 2 * n * (K + 1)
+        return float(w[0]), w[1 : 1 + nx].reshape(K + 1, 2 * n), w[1 + nx : 1 + nx + n * N].reshape(N, n)
+
+    def nodes_from_knots(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Linear interpolation of knot states onto the RK4 nodes."""
+        x = np.concatenate([q, qd], axis=1)
+        s_knot = np.arange(self.N + 1) * self.M
+        s_node = np.arange(self.K + 1)
+        return np.stack([np.interp(s_node, s_knot, x[:, i]) for i in range(x.shape[1])], 1)
+
+    def bounds(self, problem: Problem, speed_backoff: float | None = None):
+        """Variable and constraint bounds and parameter vector for one task."""
+        arm, n, K = problem.arm, self.n, self.K
+        cfg = self.config
+        backoff = cfg.speed_backoff if speed_backoff is None else speed_backoff
+        vmax = np.asarray(arm.velocity_limit) * (1 - backoff)
+        inf = np.inf
+        if arm.joint_limits is not None:
+            qlo, qhi = np.asarray(arm.joint_limits).T
+        else:
+            qlo, qhi = np.full(n, -inf), np.full(n, inf)
+        x_lb = np.tile(np.concatenate([qlo, -vmax]), (K + 1, 1))
+        x_ub = np.tile(np.concatenate([qhi, vmax]), (K + 1, 1))
+        rest = np.zeros(n)
+        x_lb[0] = x_ub[0] = np.concatenate([problem.start, rest])
+        x_lb[-1] = x_ub[-1] = np.concatenate([problem.goal, rest])
+        theta = np.full((self._n_theta // self.N, self.N), inf)
+        ones = np.ones((self.N, n))
+        lbx = self.pack(1e-3, x_lb, -ones, -theta)
+        ubx = self.pack(cfg.t_max, x_ub, ones, theta)
+
+        lbg, ubg = [], []
+        for kind, size in self._g_kinds:
+            lo, hi = {"dynamics": (0, 0), "nonneg": (0, inf), "nonpos": (-inf, 0)}[kind]
+            lbg.append(np.full(size, lo, float))
+            ubg.append(np.full(size, hi, float))
+        params = [problem.circles_array.ravel(), [problem.clearance]]
+        if self.structure.tool_limit:
+            params.append([problem.tool_speed_limit])
+        return lbx, ubx, np.concatenate(lbg), np.concatenate(ubg), np.concatenate(params)
+
+    def theta_guess(self, problem: Problem, q: np.ndarray) -> np.ndarray:
+        """Separating normals pointing from each circle to the link's nearest point."""
+        C = len(problem.circles)
+        if not C:
+            return np.zeros((0, self.N))
+        from armtraj.arm import joint_positions_np
+
+        p = joint_positions_np(problem.arm, q)  # (N+1, n+1, 2)
+        mid = 0.5 * (p[:-1] + p[1:])  # per interval average pose
+        theta = np.zeros((self.n * C, self.N))
+        circles = problem.circles_array
+        for i in range(self.n):
+            a, b = mid[:, i], mid[:, i + 1]
+            for j in range(C):
+                c = circles[j, :2]
+                ab = b - a
+                lam = np.clip(((c - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1)
+                d = a + lam[:, None] * ab - c
+                theta[i * C + j] = np.arctan2(d[:, 1], d[:, 0])
+        return theta
+
+    def solve(
+        self, problem: Problem, guess: Guess, *, speed_backoff: float | None = None
+    ) -> Trajectory:
+        """Solve one task from one initial guess; never raises for solver failures."""
+        lbx, ubx, lbg, ubg, p = self.bounds(problem, speed_backoff)
+        u0 = np.clip(guess.tau / np.asarray(problem.arm.torque_limit), -1, 1)
+        x0 = self.nodes_from_knots(guess.q, guess.qd)
+        w0 = self.pack(guess.t_f, x0, u0, self.theta_guess(problem, guess.q))
+        args = {"x0": np.clip(w0, lbx, ubx), "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": p}
+        if guess.lam_x is not None:
+            args["lam_x0"] = guess.lam_x
+        if guess.lam_g is not None:
+            args["lam_g0"] = guess.lam_g
+        started = time.perf_counter()
+        try:
+            sol = self.solver(**args)
+        except RuntimeError as err:  # evaluation errors (NaN) end as a recorded failure
+            return Trajectory.failure(
+                self.n, "failed", "exact", f"solver error: {err}",
+                solve_time_s=time.perf_counter() - started,
+            )
+        elapsed = time.perf_counter() - started
+        stats = self.solver.stats()
+        ret = stats.get("return_status", "unknown")
+        t_f, x_nodes, u = self.unpack(sol["x"])
+        if ret in IPOPT_OK:
+            status, message = "ok", ret
+        elif ret in IPOPT_INFEASIBLE:
+            status = "infeasible"
+            message = "believed: IPOPT converged to a point of local infeasibility"
+        else:
+            status, message = "failed", f"IPOPT: {ret}"
+        knots = x_nodes[:: self.M]
+        traj = Trajectory(
+            t=np.linspace(0.0, t_f, self.N + 1),
+            q=knots[:, : self.n],
+            qd=knots[:, self.n :],
+            tau=u * np.asarray(problem.arm.torque_limit),
+            status=status,
+            method="exact",
+            solve_time_s=elapsed,
+            iterations=int(stats.get("iter_count", 0)),
+            extra={"message": message},
+        )
+        traj.extra["_lam_x"] = np.asarray(sol["lam_x"]).ravel()
+        traj.extra["_lam_g"] = np.asarray(sol["lam_g"]).ravel()
+        traj.extra["_w"] = np.asarray(sol["x"]).ravel()
+        return traj
+
+
+@lru_cache(maxsize=32)
+def ocp_for(structure: Structure, config: OCPConfig = OCPConfig()) -> MinTimeOCP:
+    """The built OCP for a structure, cached per process so every solve reuses it."""
+    return MinTimeOCP(structure, config)
+
+
+def strip_private(traj: Trajectory) -> Trajectory:
+    """Drop solver internals (multipliers) kept under underscore keys."""
+    traj.extra = {k: v for k, v in traj.extra.items() if not k.startswith("_")}
+    return traj
+
+
+def time_lower_bound(problem: Problem) -> float:
+    """t_f can be no shorter than the slowest joint's travel at its speed limit."""
+    d = np.abs(np.asarray(problem.goal) - np.asarray(problem.start))
+    return float(np.max(d / np.asarray(problem.arm.velocity_limit)))
+
+
+def is_finite_traj(traj: Trajectory) -> bool:
+    return bool(len(traj.t)) and all(
+        np.all(np.isfinite(a)) for a in (traj.t, traj.q, traj.qd, traj.tau)
+    ) and math.isfinite(traj.t_f)

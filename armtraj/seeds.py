@@ -1,0 +1,208 @@
+"""Initial guesses for the OCP: collision-free joint-space paths on either side of obstacles.
+
+A coarse grid over joint space is checked for collisions in one vectorised pass; Dijkstra
+(under the minimum-time metric max_i |dq_i| / v_i) then finds the shortest free path, and,
+for each circle, the shortest paths through a via point on either side of that circle's
+obstacle region in joint space. Paths are resampled onto the OCP grid with a time guess.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from armtraj.geometry import circle_gaps, pose_clearance
+from armtraj.ocp import Guess
+from armtraj.problem import Problem
+
+
+@dataclass(frozen=True)
+class SeedConfig:
+    """Resolution of the joint-space grid used for seeds."""
+
+    cells_2link: int = 61  #: grid points per joint for 2 links
+    cells_3link: int = 21  #: grid points per joint for 3 or more links
+    margin: float = 0.8  #: how far (rad) the shoulder's grid extends beyond start and goal
+    slack: float = 1.25  #: t_f guess = slack * path time + pad
+    pad: float = 0.02  #: (s)
+
+
+def path_guess(problem: Problem, waypoints: np.ndarray, N: int, cfg: SeedConfig) -> Guess:
+    """Resample a polyline through joint space onto N intervals, with a trapezoid-ish timing."""
+    waypoints = np.asarray(waypoints, float)
+    vmax = np.asarray(problem.arm.velocity_limit)
+    seg = np.max(np.abs(np.diff(waypoints, axis=0)) / vmax, axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    waypoints = waypoints[keep]
+    seg = seg[seg > 1e-9]
+    if len(waypoints) < 2:
+        waypoints = np.stack([waypoints[0], waypoints[0]])
+        seg = np.array([0.0])
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = cum[-1]
+    t_f = cfg.slack * total + cfg.pad
+    # Smooth progress s(t) in [0, 1]: zero speed at both ends.
+    tau = np.linspace(0.0, 1.0, N + 1)
+    s = tau - np.sin(2 * np.pi * tau) / (2 * np.pi)
+    along = s * total
+    q = np.stack([np.interp(along, cum, waypoints[:, i]) for i in range(waypoints.shape[1])], 1)
+    t = tau * t_f
+    qd = np.gradient(q, t, axis=0)
+    qd[0] = qd[-1] = 0.0
+    qd = np.clip(qd, -vmax, vmax)
+    return Guess(t_f=t_f, q=q, qd=qd, tau=np.zeros((N, q.shape[1])))
+
+
+class JointGrid:
+    """A grid over joint space around start and goal, with free cells and a Dijkstra graph."""
+
+    def __init__(self, problem: Problem, cfg: SeedConfig):
+        n = problem.arm.n
+        start, goal = np.asarray(problem.start), np.asarray(problem.goal)
+        # The shoulder ranges a little beyond start and goal; the other joints over a full turn,
+        # so that paths can fold around obstacles either way.
+        lo = np.full(n, -np.pi + 0.05)
+        hi = np.full(n, np.pi - 0.05)
+        lo[0] = min(start[0], goal[0]) - cfg.margin
+        hi[0] = max(start[0], goal[0]) + cfg.margin
+        if problem.arm.joint_limits is not None:
+            jl = np.asarray(problem.arm.joint_limits)
+            lo, hi = np.maximum(lo, jl[:, 0]), np.minimum(hi, jl[:, 1])
+        cells = cfg.cells_2link if n == 2 else cfg.cells_3link
+        axes = [np.linspace(lo[i], hi[i], cells) for i in range(n)]
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+        self.shape = mesh.shape[:-1]
+        self.points = mesh.reshape(-1, n)
+        self.problem = problem
+        gap = pose_clearance(problem.arm, self.points, problem.circles_array, problem.body)
+        # A hair more than the clearance, so seeds keep off obstacles between grid points.
+        self.free = gap >= problem.clearance + 0.001
+        self._graph = self._build_graph(np.asarray(problem.arm.velocity_limit))
+
+    def _build_graph(self, vmax: np.ndarray):
+        n = len(self.shape)
+        index = np.arange(self.points.shape[0]).reshape(self.shape)
+        rows, cols, weights = [], [], []
+        for step in itertools.product((-1, 0, 1), repeat=n):
+            if not any(step):
+                continue
+            src = index[tuple(slice(max(0, -s), dim - max(0, s)) for s, dim in zip(step, self.shape, strict=True))]
+            dst = index[tuple(slice(max(0, s), dim - max(0, -s)) for s, dim in zip(step, self.shape, strict=True))]
+            src, dst = src.ravel(), dst.ravel()
+            ok = self.free[src] & self.free[dst]
+            src, dst = src[ok], dst[ok]
+            w = np.max(np.abs(self.points[dst] - self.points[src]) / vmax, axis=1)
+            rows.append(src)
+            cols.append(dst)
+            weights.append(w)
+        size = self.points.shape[0]
+        return coo_matrix(
+            (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(size, size),
+        ).tocsr()
+
+    def nearest_free(self, q: np.ndarray) -> int | None:
+        free = np.flatnonzero(self.free)
+        if not len(free):
+            return None
+        d = np.max(np.abs(self.points[free] - q) / np.asarray(self.problem.arm.velocity_limit), 1)
+        return int(free[np.argmin(d)])
+
+    def shortest(self, src: int, dst: int) -> list[int] | None:
+        dist, pred = dijkstra(self._graph, indices=src, return_predecessors=True)
+        if not np.isfinite(dist[dst]):
+            return None
+        path = [dst]
+        while path[-1] != src:
+            path.append(int(pred[path[-1]]))
+        return path[::-1]
+
+
+def seed_paths(problem: Problem, cfg: SeedConfig, limit: int) -> list[np.ndarray]:
+    """Up to ``limit`` distinct joint-space polylines from start to goal, best first."""
+    start, goal = np.asarray(problem.start), np.asarray(problem.goal)
+    straight = np.stack([start, goal])
+    line = start + np.linspace(0, 1, 60)[:, None] * (goal - start)
+    line_free = bool(
+        np.all(pose_clearance(problem.arm, line, problem.circles_array, problem.body) >= problem.clearance)
+    )
+    paths: list[np.ndarray] = [straight] if line_free else []
+    if len(paths) >= limit:
+        return paths
+    grid = JointGrid(problem, cfg)
+    src, dst = grid.nearest_free(start), grid.nearest_free(goal)
+    candidates: list[np.ndarray] = []
+    if src is not None and dst is not None:
+        best = grid.shortest(src, dst)
+        if best is not None and not line_free:
+            candidates.append(best)
+        for via in _via_points(problem, grid):
+            a, b = grid.shortest(src, via), grid.shortest(via, dst)
+            if a is not None and b is not None:
+                candidates.append(a + b[1:])
+    for cells in candidates:
+        poly = np.concatenate([[start], grid.points[cells], [goal]])
+        if not any(_same_path(poly, p) for p in paths):
+            paths.append(poly)
+        if len(paths) >= limit:
+            return paths
+    # Deterministic elbow detours fill the rest (also the fallback when the grid is blocked).
+    mid = 0.5 * (start + goal)
+    for amp in (0.6, -0.6, 1.2, -1.2, 0.3, -0.3):
+        if len(paths) >= limit:
+            break
+        via = mid.copy()
+        via[1:] += amp
+        paths.append(np.stack([start, via, goal]))
+    if not paths:
+        paths.append(straight)
+    return paths[:limit]
+
+
+def _via_points(problem: Problem, grid: JointGrid) -> list[int]:
+    """For each circle, a free grid point on either side of its joint-space obstacle region."""
+    vias = []
+    if not len(problem.circles):
+        return vias
+    gaps = circle_gaps(problem.arm, grid.points, problem.circles_array).min(axis=1)  # (P, C)
+    start, goal = np.asarray(problem.start), np.asarray(problem.goal)
+    direction = goal - start
+    normal = np.zeros_like(direction)
+    if len(direction) >= 2:  # perpendicular to the start-goal line in the (q1, q2) plane
+        normal[0], normal[1] = -direction[1], direction[0]
+    if not np.any(normal):
+        normal[1] = 1.0
+    normal /= np.linalg.norm(normal)
+    for j in range(gaps.shape[1]):
+        hit = gaps[:, j] < problem.clearance
+        if not hit.any():
+            continue
+        centre = grid.points[hit].mean(axis=0)
+        side = (grid.points - centre) @ normal
+        for sign in (1.0, -1.0):
+            ok = grid.free & (sign * side > 0)
+            if not ok.any():
+                continue
+            # The free point nearest to the region's centre on this side.
+            d = np.linalg.norm(grid.points[ok] - centre, axis=1)
+            vias.append(int(np.flatnonzero(ok)[np.argmin(d)]))
+    return vias
+
+
+def _same_path(a: np.ndarray, b: np.ndarray, tol: float = 0.15) -> bool:
+    sa = _resample(a, 20)
+    sb = _resample(b, 20)
+    return bool(np.max(np.abs(sa - sb)) < tol)
+
+
+def _resample(path: np.ndarray, k: int) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    cum = np.concatenate([[0], np.cumsum(seg)])
+    if cum[-1] <= 0:
+        return np.repeat(path[:1], k, axis=0)
+    s = np.linspace(0, cum[-1], k)
+    return np.stack([np.interp(s, cum, path[:, i]) for i in range(path.shape[1])], 1)
