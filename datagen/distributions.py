@@ -1,0 +1,178 @@
+"""Task distributions (DESIGN.md): `hera-reach`, `hera-anystart` and custom ones from a file.
+
+Every draw is reproducible from (distribution, seed, index): draw ``index`` of ``seed`` uses
+its own generator seeded with ``SeedSequence([seed, index])``, so shards, workers and resumed
+jobs all see the same tasks in any order.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from armtraj.arm import REST_POSES
+from armtraj.geometry import circle_gaps, pose_clearance
+from armtraj.problem import Problem, ProblemError, parse_arm, parse_body
+
+#: Redraws of one circle before it is dropped (DESIGN.md).
+CIRCLE_TRIES = 100
+#: Redraws of a start or goal before the distribution is declared unsatisfiable.
+POSE_TRIES = 10_000
+
+
+@dataclass(frozen=True)
+class TaskDistribution:
+    """A distribution over planning tasks. Ranges are [lo, hi] with uniform draws."""
+
+    name: str
+    arm: str | dict = "hera"  #: preset name or inline arm object (as in problem files)
+    start: tuple[float, ...] | None = (2.356, 0.0)  #: fixed start; None draws it like the goal
+    goal_ranges: tuple[tuple[float, float], ...] = ((0.3, 2.8), (-1.5, 1.5))  #: per joint
+    circle_count: tuple[int, int] = (0, 3)  #: inclusive range, uniform over integers
+    circle_rho: tuple[float, float] = (0.08, 0.30)  #: centre distance from the shoulder (m)
+    circle_angle: tuple[float, float] = (0.0, math.pi)  #: centre angle from +x (rad)
+    circle_radius: tuple[float, float] = (0.015, 0.04)  #: (m)
+    body: str | dict | None = "hera"
+    clearance: float = 0.005
+    min_move: float = 0.2  #: goals with max |goal - start| below this are redrawn (rad)
+    circle_margin: float = 0.005  #: circles within clearance + this of start/goal are redrawn
+    tool_speed_limit: float | None = None
+    _arm_cache: Any = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        arm = parse_arm(self.arm)
+        object.__setattr__(self, "_arm_cache", arm)
+        parse_body(self.body)
+        n = arm.n
+        if len(self.goal_ranges) != n:
+            raise ProblemError(f"goal_ranges: expected {n} [lo, hi] ranges, got {len(self.goal_ranges)}")
+        if self.start is not None and len(self.start) != n:
+            raise ProblemError(f"start: expected {n} values, got {len(self.start)}")
+        for name in ("circle_rho", "circle_angle", "circle_radius", "circle_count"):
+            lo, hi = getattr(self, name)
+            if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+                raise ProblemError(f"{name}: expected finite [lo, hi] with lo <= hi, got {[lo, hi]}")
+        for i, (lo, hi) in enumerate(self.goal_ranges):
+            if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+                raise ProblemError(f"goal_ranges[{i}]: expected finite [lo, hi], got {[lo, hi]}")
+        if self.circle_count[0] < 0 or self.circle_radius[0] <= 0:
+            raise ProblemError("circle_count and circle_radius: must be positive")
+        if self.clearance < 0 or self.min_move < 0:
+            raise ProblemError("clearance and min_move: must not be negative")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("_arm_cache")
+        return json.loads(json.dumps(d))  # tuples to lists
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TaskDistribution:
+        if not isinstance(d, dict):
+            raise ProblemError("distribution: expected a mapping")
+        known = {f for f in cls.__dataclass_fields__ if not f.startswith("_")}
+        unknown = set(d) - known
+        if unknown:
+            raise ProblemError(f"distribution: unknown keys {sorted(unknown)}")
+        d = dict(d)
+        for key in ("goal_ranges",):
+            if key in d:
+                d[key] = tuple(tuple(r) for r in d[key])
+        for key in ("start", "circle_count", "circle_rho", "circle_angle", "circle_radius"):
+            if d.get(key) is not None:
+                d[key] = tuple(d[key])
+        try:
+            return cls(**d)
+        except TypeError as err:
+            raise ProblemError(f"distribution: {err}") from None
+
+    def sample(self, seed: int, index: int) -> Problem:
+        """Draw task ``index`` of ``seed``."""
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
+        arm = self._arm_cache
+        body = parse_body(self.body)
+        empty = np.zeros((0, 3))
+
+        def draw_pose() -> np.ndarray:
+            lo, hi = np.asarray(self.goal_ranges).T
+            return rng.uniform(lo, hi)
+
+        def pose_ok(q: np.ndarray) -> bool:
+            return float(pose_clearance(arm, q, empty, body)) >= self.clearance
+
+        start = np.asarray(self.start, float) if self.start is not None else None
+        for _ in range(POSE_TRIES):
+            if self.start is None:
+                start = draw_pose()
+                if not pose_ok(start):
+                    continue
+            goal = draw_pose()
+            if pose_ok(goal) and np.max(np.abs(goal - start)) >= self.min_move:
+                break
+        else:
+            raise ProblemError(f"distribution {self.name}: no valid start/goal in {POSE_TRIES} draws")
+
+        circles = []
+        count = int(rng.integers(self.circle_count[0], self.circle_count[1] + 1))
+        poses = np.stack([start, goal])
+        for _ in range(count):
+            for _ in range(CIRCLE_TRIES):
+                rho = rng.uniform(*self.circle_rho)
+                angle = rng.uniform(*self.circle_angle)
+                radius = rng.uniform(*self.circle_radius)
+                c = np.array([[rho * math.cos(angle), rho * math.sin(angle), radius]])
+                if circle_gaps(arm, poses, c).min() >= self.clearance + self.circle_margin:
+                    circles.append(tuple(float(v) for v in c[0]))
+                    break
+        return Problem(
+            arm=arm,
+            start=tuple(float(v) for v in start),
+            goal=tuple(float(v) for v in goal),
+            circles=tuple(circles),
+            body=body,
+            clearance=self.clearance,
+            tool_speed_limit=self.tool_speed_limit,
+        )
+
+    def samples(self, seed: int, n: int, offset: int = 0) -> list[Problem]:
+        return [self.sample(seed, offset + i) for i in range(n)]
+
+
+def hera_reach() -> TaskDistribution:
+    return TaskDistribution(name="hera-reach", start=REST_POSES["hera"])
+
+
+def hera_anystart() -> TaskDistribution:
+    return TaskDistribution(name="hera-anystart", start=None)
+
+
+BUILTIN = {"hera-reach": hera_reach, "hera-anystart": hera_anystart}
+
+
+def get_distribution(name_or_path: str | Path) -> TaskDistribution:
+    """A built-in distribution by name, or a custom one from a YAML or JSON file."""
+    key = str(name_or_path)
+    if key in BUILTIN:
+        return BUILTIN[key]()
+    path = Path(key)
+    if not path.exists():
+        raise ProblemError(
+            f"distribution: {key!r} is neither a built-in ({sorted(BUILTIN)}) nor a file"
+        )
+    text = path.read_text()
+    try:
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text)
+        else:
+            data = json.loads(text)
+    except Exception as err:  # noqa: BLE001 - any parse error is bad input
+        raise ProblemError(f"distribution file {path}: cannot parse ({err})") from None
+    if isinstance(data, dict):
+        data.setdefault("name", path.stem)
+    return TaskDistribution.from_dict(data)
