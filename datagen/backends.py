@@ -1,0 +1,211 @@
+"""Where the tasks of a job run: a local process pool (default) or a Ray cluster.
+
+Both take task indices in order and yield finished records in completion order. Both guard
+every task with a wall-time limit (``JobConfig.guard_s``) on top of the solver's own CPU limit:
+a task past it is recorded as ``failed`` and its worker is killed (local) or its Ray task is
+cancelled. A worker that dies is replaced and its task retried.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from armtraj.datagen.records import FAULT_ENV, JobConfig, failed_record
+
+#: Thread settings for workers: one solve per core, and BLAS results independent of threading.
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Attempts of one task whose worker died before it counts as ``failed``.
+MAX_ATTEMPTS = 3
+
+#: ``may_submit(index)``: whether the job can take another record now (bounds memory).
+MaySubmit = Callable[[int], bool]
+
+
+def time_limit_message(job: JobConfig) -> str:
+    """The same words on every backend, so a timed-out task hashes alike."""
+    return f"time limit: task stopped after {job.guard_s:g} s"
+
+
+def died_message() -> str:
+    return f"worker died {MAX_ATTEMPTS} times"
+
+
+def _worker_main(conn: Any, job_dict: dict) -> None:
+    """Local worker process: builds its solver once, then solves indices until told to stop."""
+    os.environ.update(THREAD_ENV)  # before numpy / CasADi load in this fresh process
+    from armtraj.datagen.records import JobConfig, TaskSolver
+
+    solver = TaskSolver(JobConfig.from_dict(job_dict))
+    while True:
+        index = conn.recv()
+        if index is None:
+            return
+        conn.send(solver.record(index))
+
+
+class _Slot:
+    """One worker process and the task it is on."""
+
+    def __init__(self, ctx: Any, job: JobConfig):
+        parent, child = ctx.Pipe()
+        self.conn = parent
+        self.proc = ctx.Process(target=_worker_main, args=(child, job.to_dict()), daemon=True)
+        self.proc.start()
+        child.close()
+        self.index: int | None = None
+        self.since = 0.0
+
+    def give(self, index: int) -> None:
+        self.index, self.since = index, time.monotonic()
+        self.conn.send(index)
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.join(timeout=10)
+        self.conn.close()
+
+
+def run_local(
+    job: JobConfig, indices: list[int], workers: int, may_submit: MaySubmit
+) -> Iterator[dict]:
+    """Solve ``indices`` on ``workers`` spawned processes; yield records as they finish."""
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")  # no fork: CasADi and the parent's threads stay out
+    todo = collections.deque(indices)
+    attempts: collections.Counter[int] = collections.Counter()
+    slots = [_Slot(ctx, job) for _ in range(min(workers, len(indices)))]
+    try:
+        while todo or any(s.index is not None for s in slots):
+            for slot in slots:
+                if slot.index is None and todo and may_submit(todo[0]):
+                    slot.give(todo.popleft())
+            busy = [s for s in slots if s.index is not None]
+            if not busy:  # the job holds back until a shard is written
+                time.sleep(0.05)
+                continue
+            ready = wait([s.conn for s in busy], timeout=1.0)
+            for i, slot in enumerate(slots):
+                if slot.index is None:
+                    continue
+                index = slot.index
+                if slot.conn in ready:
+                    try:
+                        record = slot.conn.recv()
+                    except (EOFError, OSError):
+                        record = None
+                    if record is not None:
+                        slot.index = None
+                        yield record
+                        continue
+                    # the worker died mid-task: retry it on a fresh worker, a few times
+                    code = slot.proc.exitcode
+                    slot.kill()
+                    slots[i] = _Slot(ctx, job)
+                    attempts[index] += 1
+                    if attempts[index] < MAX_ATTEMPTS:
+                        todo.appendleft(index)
+                    else:
+                        print(f"datagen: task {index}: worker exit code {code}", file=sys.stderr)
+                        yield failed_record(
+                            job, index, died_message(), time.monotonic() - slot.since
+                        )
+                elif time.monotonic() - slot.since > job.guard_s:
+                    slot.kill()
+                    slots[i] = _Slot(ctx, job)
+                    yield failed_record(job, index, time_limit_message(job), job.guard_s)
+    finally:
+        for slot in slots:
+            if slot.proc.is_alive() and slot.index is None:
+                try:
+                    slot.conn.send(None)
+                except OSError:
+                    pass
+        for slot in slots:
+            slot.proc.join(timeout=2)
+            if slot.proc.is_alive():
+                slot.kill()
+
+
+def _ray_record(job_dict: dict, index: int) -> dict:
+    """Ray task: the solver is cached per worker process, so its OCP is built once."""
+    os.environ.update(THREAD_ENV)
+    from armtraj.datagen.records import JobConfig, TaskSolver
+
+    key = ("armtraj.datagen", repr(sorted(job_dict.items())))
+    cache = _ray_record.__dict__.setdefault("solvers", {})
+    if key not in cache:
+        cache[key] = TaskSolver(JobConfig.from_dict(job_dict))
+    return cache[key].record(index)
+
+
+def run_ray(
+    job: JobConfig,
+    indices: list[int],
+    workers: int,
+    may_submit: MaySubmit,
+    address: str | None = None,
+) -> Iterator[dict]:
+    """Solve ``indices`` as Ray tasks, retried on worker failure; yield records as they finish."""
+    try:
+        import ray
+    except ModuleNotFoundError:
+        from armtraj.cli import UsageError
+
+        raise UsageError(
+            "--backend ray needs Ray: pip install 'armtraj[cluster]'"
+        ) from None
+
+    env = dict(THREAD_ENV)
+    if os.environ.get(FAULT_ENV):
+        env[FAULT_ENV] = os.environ[FAULT_ENV]
+    started_here = not ray.is_initialized()
+    if started_here:
+        kwargs: dict[str, Any] = {
+            "runtime_env": {"env_vars": env},
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "logging_level": "ERROR",
+        }
+        if address:
+            ray.init(address=address, **kwargs)
+        else:
+            ray.init(num_cpus=workers, **kwargs)
+    remote = ray.remote(num_cpus=1, max_retries=MAX_ATTEMPTS - 1)(_ray_record)
+    job_dict = job.to_dict()
+    capacity = max(1, int(ray.cluster_resources().get("CPU", workers)))
+    todo = collections.deque(indices)
+    inflight: dict[Any, tuple[int, float]] = {}
+    try:
+        while todo or inflight:
+            while todo and len(inflight) < capacity and may_submit(todo[0]):
+                index = todo.popleft()
+                inflight[remote.remote(job_dict, index)] = (index, time.monotonic())
+            if not inflight:
+                time.sleep(0.05)
+                continue
+            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=1.0)
+            for ref in ready:
+                index, since = inflight.pop(ref)
+                try:
+                    yield ray.get(ref)
+                except ray.exceptions.RayError as err:
+                    print(f"datagen: task {index}: {type(err).__name__}", file=sys.stderr)
+                    yield failed_record(job, index, died_message(), time.monotonic() - since)
+            now = time.monotonic()
+            for ref, (index, since) in list(inflight.items()):
+                if now - since > job.guard_s:
+                    ray.cancel(ref, force=True)
+                    del inflight[ref]
+                    yield failed_record(job, index, time_limit_message(job), job.guard_s)
+    finally:
+        for ref in inflight:
+            ray.cancel(ref, force=True)
+        if started_here:
+            ray.shutdown()

@@ -1,0 +1,136 @@
+"""Subcommands `armtraj datagen` and `armtraj dataset info|check|plot`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from armtraj.cli import EXIT_INFEASIBLE, EXIT_OK, UsageError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "datagen",
+        help="solve random tasks with the exact OCP into a dataset (resumable)",
+        description="Solve tasks 0..N-1 of a distribution into a chunked zarr store. Rerun the "
+        "same command to resume or repair; a directory made with other settings is refused.",
+    )
+    p.add_argument("--distribution", default="hera-reach",
+                   help="built-in name (hera-reach, hera-anystart) or a YAML/JSON file")
+    p.add_argument("--n", type=int, required=True, help="number of tasks")
+    p.add_argument("--seed", type=int, required=True, help="task seed")
+    p.add_argument("--out", required=True, help="dataset directory")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--starts", type=int, default=1, help="multi-start count (default 1)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--time-limit", type=float, default=60.0,
+                   help="solver CPU seconds per start; the worker is stopped at starts x this "
+                   "+ 30 s (default 60)")
+    p.add_argument("--shard-size", type=int, default=64, help="records per shard (default 64)")
+    p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="auto")
+    p.set_defaults(handler=_datagen)
+
+    p = sub.add_parser("dataset", help="inspect a dataset: info, check, plot")
+    dsub = p.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
+    q = dsub.add_parser("info", help="counts by status, t_f statistics and the digest")
+    q.add_argument("dir")
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(handler=_info)
+    q = dsub.add_parser("check", help="find missing, truncated or corrupted shards")
+    q.add_argument("dir")
+    q.set_defaults(handler=_check)
+    q = dsub.add_parser("plot", help="goals, circles, t_f histogram and sample trajectories")
+    q.add_argument("dir")
+    q.add_argument("-o", "--out", required=True, help="PNG to write")
+    q.add_argument("--examples", type=int, default=4, help="trajectories to draw (default 4)")
+    q.set_defaults(handler=_plot)
+
+
+def _datagen(args: argparse.Namespace) -> int:
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.datagen.job import RunOptions, run_job
+    from armtraj.datagen.records import JobConfig
+    from armtraj.datagen.store import StoreError
+
+    dist = get_distribution(args.distribution)
+    try:
+        job = JobConfig.create(dist.to_dict(), args.seed, args.n, args.starts, args.time_limit,
+                               args.shard_size)
+        options = RunOptions(args.workers, args.backend, args.address, args.progress)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    try:
+        result = run_job(args.out, job, options)
+    except StoreError as err:
+        raise UsageError(str(err)) from None
+    print(json.dumps(_short(result)))
+    return EXIT_OK if result["complete"] else EXIT_INFEASIBLE
+
+
+def _short(result: dict) -> dict:
+    keys = ("path", "n", "records", "complete", "counts", "verified_feasible", "t_f", "digest",
+            "problems")
+    return {k: result[k] for k in keys}
+
+
+def _open_summary(path: str) -> dict:
+    from armtraj.datagen.job import summary
+    from armtraj.datagen.store import StoreError
+
+    try:
+        return summary(path)
+    except StoreError as err:
+        raise UsageError(str(err)) from None
+
+
+def _info(args: argparse.Namespace) -> int:
+    result = _open_summary(args.dir)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return EXIT_OK
+    dist = result["config"]["distribution"].get("name", "?")
+    print(f"dataset {result['path']}: {result['records']}/{result['n']} records "
+          f"({dist}, seed {result['config']['seed']}, starts {result['config']['starts']})")
+    print("  status: " + ", ".join(f"{k} {v}" for k, v in result["counts"].items())
+          + f"; verified feasible {result['verified_feasible']}")
+    if result["t_f"]:
+        s = result["t_f"]
+        print(f"  t_f (s): min {s['min']:.4f}, median {s['median']:.4f}, "
+              f"mean {s['mean']:.4f}, max {s['max']:.4f}")
+    print(f"  digest: {result['digest'] or '(incomplete) ' + result['partial_digest']}")
+    for name, what in result["problems"].items():
+        print(f"  {name}: {what}")
+    return EXIT_OK
+
+
+def _check(args: argparse.Namespace) -> int:
+    from armtraj.datagen.store import StoreError, check_store
+
+    try:
+        report = check_store(args.dir)
+    except StoreError as err:
+        raise UsageError(str(err)) from None
+    for name, what in report["problems"].items():
+        print(f"{args.dir}: shard {name}: {what}")
+    for name in report["stale"]:
+        print(f"{args.dir}: {name}: stale temporary (removed by the next datagen run)")
+    if report["problems"]:
+        print(f"{args.dir}: {len(report['problems'])} of {report['expected']} shards bad; "
+              "rerun the datagen command to repair", file=sys.stderr)
+        return EXIT_INFEASIBLE
+    print(f"{args.dir}: all {report['expected']} shards ok")
+    return EXIT_OK
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from armtraj.datagen.plots import plot_dataset
+    from armtraj.datagen.store import StoreError
+
+    try:
+        plot_dataset(args.dir, args.out, examples=args.examples)
+    except StoreError as err:
+        raise UsageError(str(err)) from None
+    print(args.out)
+    return EXIT_OK

@@ -1,0 +1,242 @@
+"""Reading a dataset for training: deterministic splits, a lazy PyTorch Dataset, numpy arrays.
+
+Nothing here loads the whole store: the index (a few small arrays per shard) is read once,
+records are read shard by shard when asked for, and a small cache keeps the last shards
+decoded so sequential and shuffled-within-shard access stay cheap.
+
+Example::
+
+    from armtraj.datagen import TrajectoryDataset, load_arrays
+
+    train = TrajectoryDataset("data/hera-reach-4k", split="train")   # solved records only
+    item = train[0]            # dict of torch tensors: start, goal, circles, circle_mask, ...
+    arrays = load_arrays("data/hera-reach-4k", "val")                # dict of numpy arrays
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from armtraj.datagen import store
+from armtraj.datagen.records import STATUS_CODES, JobConfig
+
+SPLITS = ("train", "val", "test")
+#: Fields of every item and of ``load_arrays``; circles are NaN-padded to the distribution's
+#: maximum count, ``circle_mask`` marks the real ones.
+FIELDS = (
+    "index", "start", "goal", "circles", "circle_mask", "t_f", "t", "q", "qd", "tau",
+    "status", "feasible",
+)
+_STORED = ("index", "start", "goal", "circles", "n_circles", "t_f", "t", "q", "qd", "tau",
+           "status", "feasible")
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Fractions of a split by a hash of the record index: stable as the dataset grows."""
+
+    train: float = 0.8  #: fraction of records in the training split
+    val: float = 0.1  #: fraction in validation; the rest is test
+    salt: str = "armtraj-split/1"  #: changes the assignment as a whole when changed
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.train and 0 <= self.val and self.train + self.val <= 1):
+            raise ValueError(f"SplitConfig: need 0 <= train, val and train + val <= 1, got {self}")
+
+
+def split_of(index: int, config: SplitConfig | None = None) -> str:
+    """The split ('train', 'val' or 'test') of record ``index``; a pure function of the index."""
+    config = config or SplitConfig()
+    h = hashlib.sha256(f"{config.salt}:{int(index)}".encode()).digest()
+    u = int.from_bytes(h[:8], "little") / 2.0**64
+    if u < config.train:
+        return "train"
+    return "val" if u < config.train + config.val else "test"
+
+
+def _check_split(split: str | None) -> None:
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"split: one of {SPLITS} or None, got {split!r}")
+
+
+class DatasetIndex:
+    """Which records (shard, row) belong to a selection; reads only the index arrays."""
+
+    def __init__(
+        self,
+        root: str | Path,
+        split: str | None = "train",
+        *,
+        solved_only: bool = True,
+        splits: SplitConfig | None = None,
+    ):
+        _check_split(split)
+        self.root = Path(root)
+        meta = store.read_meta(self.root)
+        self.job = JobConfig.from_dict(meta["config"])
+        rows: list[tuple[int, int]] = []
+        for shard in store.committed_shards(self.root):
+            data = store.read_shard(self.root, shard, ("index", "status", "feasible"))
+            for row, (i, status, feasible) in enumerate(
+                zip(data["index"], data["status"], data["feasible"], strict=True)
+            ):
+                if solved_only and not (status == STATUS_CODES["ok"] and feasible):
+                    continue
+                if split is not None and split_of(int(i), splits) != split:
+                    continue
+                rows.append((shard, row))
+        self.rows = rows
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
+class _ShardCache:
+    """The last few shards' arrays, decoded."""
+
+    def __init__(self, root: Path, size: int = 2):
+        self.root, self.size = root, size
+        self.data: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
+
+    def get(self, shard: int) -> dict[str, np.ndarray]:
+        if shard in self.data:
+            self.data.move_to_end(shard)
+            return self.data[shard]
+        arrays = store.read_shard(self.root, shard, _STORED)
+        self.data[shard] = arrays
+        if len(self.data) > self.size:
+            self.data.popitem(last=False)
+        return arrays
+
+
+def _row(arrays: dict[str, np.ndarray], row: int) -> dict[str, Any]:
+    k = int(arrays["n_circles"][row])
+    mask = np.zeros(arrays["circles"].shape[1], bool)
+    mask[:k] = True
+    out = {name: arrays[name][row] for name in _STORED if name != "n_circles"}
+    out["circle_mask"] = mask
+    return out
+
+
+def _selection(root: Path, split: str | None, solved_only: bool, splits: SplitConfig | None):
+    return DatasetIndex(root, split, solved_only=solved_only, splits=splits)
+
+
+class TrajectoryDataset(Dataset):
+    """Map-style PyTorch ``Dataset`` over a store, lazy: records are read shard by shard.
+
+    Items are dicts of tensors: ``index`` (int64), ``start``, ``goal`` (n), ``circles``
+    (C_max x 3, NaN where masked), ``circle_mask`` (C_max, bool), ``t_f`` (scalar), ``t``
+    (N+1), ``q``, ``qd`` (N+1 x n), ``tau`` (N x n, piecewise constant), ``status`` (int8:
+    0 ok, 1 infeasible, 2 failed), ``feasible`` (bool). Unsolved records (``solved_only=False``)
+    carry NaN trajectories. Safe with ``DataLoader(num_workers>0)``: each worker opens its
+    own shards.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        split: str | None = "train",
+        *,
+        solved_only: bool = True,
+        splits: SplitConfig | None = None,
+        dtype: Any = None,
+    ):
+        self.root = Path(root)
+        self.index = _selection(self.root, split, solved_only, splits)
+        self.dtype = dtype
+        self._cache: _ShardCache | None = None
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"index {i} out of range for {len(self)} records")
+        if self._cache is None:
+            self._cache = _ShardCache(self.root)
+        shard, row = self.index.rows[i]
+        item = _row(self._cache.get(shard), row)
+        out = {}
+        for name, value in item.items():
+            tensor = torch.as_tensor(np.asarray(value))
+            if self.dtype is not None and tensor.is_floating_point():
+                tensor = tensor.to(self.dtype)
+            out[name] = tensor
+        return out
+
+    def __getstate__(self) -> dict[str, Any]:  # DataLoader workers: no decoded shards pickled
+        state = dict(self.__dict__)
+        state["_cache"] = None
+        return state
+
+
+def load_arrays(
+    root: str | Path,
+    split: str | None = "train",
+    *,
+    solved_only: bool = True,
+    splits: SplitConfig | None = None,
+) -> dict[str, np.ndarray]:
+    """Stacked numpy arrays (``FIELDS``) of one split, read shard by shard.
+
+    Memory is that of the result only. With ``solved_only`` (default) only records with
+    status ``ok`` that the verifier passed are returned.
+    """
+    root = Path(root)
+    selection = _selection(root, split, solved_only, splits)
+    job = selection.job
+    cols: dict[str, list[np.ndarray]] = {name: [] for name in FIELDS}
+    by_shard: dict[int, list[int]] = {}
+    for shard, row in selection.rows:
+        by_shard.setdefault(shard, []).append(row)
+    for shard, rows in by_shard.items():
+        arrays = store.read_shard(root, shard, _STORED)
+        idx = np.asarray(rows)
+        k = arrays["n_circles"][idx]
+        cols["circle_mask"].append(np.arange(arrays["circles"].shape[1])[None, :] < k[:, None])
+        for name in _STORED:
+            if name != "n_circles":
+                cols[name].append(arrays[name][idx])
+    n, c, big_n = job.n_joints, job.max_circles, job.intervals
+    empty = {
+        "index": np.zeros(0, np.int64), "start": np.zeros((0, n)), "goal": np.zeros((0, n)),
+        "circles": np.zeros((0, c, 3)), "circle_mask": np.zeros((0, c), bool),
+        "t_f": np.zeros(0), "t": np.zeros((0, big_n + 1)), "q": np.zeros((0, big_n + 1, n)),
+        "qd": np.zeros((0, big_n + 1, n)), "tau": np.zeros((0, big_n, n)),
+        "status": np.zeros(0, np.int8), "feasible": np.zeros(0, bool),
+    }
+    return {
+        name: np.concatenate(parts) if parts else empty[name] for name, parts in cols.items()
+    }
+
+
+def load_record(root: str | Path, index: int) -> tuple[Any, Any, dict[str, Any]]:
+    """Record ``index`` as ``(Problem, Trajectory or None, info)`` for plots and evaluation."""
+    import json
+
+    from armtraj.problem import Problem
+    from armtraj.trajectory import Trajectory
+
+    root = Path(root)
+    job = JobConfig.from_dict(store.read_meta(root)["config"])
+    if not 0 <= index < job.n:
+        raise IndexError(f"index {index}: the dataset has {job.n} tasks")
+    shard, row = divmod(index, job.shard_size)
+    data = store.read_shard(root, shard, ("info", "has_traj", "t", "q", "qd", "tau"))
+    info = json.loads(str(data["info"][row]))
+    problem = Problem.from_dict(info["task"]) if info["task"] else None
+    traj = None
+    if bool(data["has_traj"][row]):
+        traj = Trajectory(data["t"][row], data["q"][row], data["qd"][row], data["tau"][row],
+                          status=info["status"], method="exact",
+                          iterations=info["iterations"], extra={"message": info["message"]})
+    return problem, traj, info

@@ -1,0 +1,244 @@
+"""One dataset record: a task solved with the exact OCP, verified, and hashed.
+
+A record is a plain dict (numpy arrays and JSON-able values) so it crosses process and Ray
+boundaries cheaply. Its *deterministic content* (task, solution, status, iterations, starts,
+verifier report) is hashed with :func:`record_hash`; wall times are kept but not hashed, so
+two runs of the same job give equal hashes record for record.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+#: Status names and their integer codes in the store (order fixed by the schema).
+STATUS_CODES = {"ok": 0, "infeasible": 1, "failed": 2}
+#: Extra wall time (s) the worker guard allows beyond ``starts * time_limit``: OCP build, verify.
+GUARD_GRACE_S = 30.0
+#: Environment variable for fault injection in tests: ``crash-once:INDEX:MARKER`` makes the
+#: worker exit abruptly on INDEX unless MARKER exists (it creates it first), ``hang:INDEX``
+#: makes it sleep on INDEX. Unset in normal use.
+FAULT_ENV = "ARMTRAJ_DATAGEN_FAULT"
+
+
+@dataclass(frozen=True)
+class JobConfig:
+    """Everything that fixes a dataset's content; a directory holds one job config only."""
+
+    distribution: dict[str, Any]  #: the distribution's full config (``TaskDistribution.to_dict``)
+    seed: int  #: task seed; task ``i`` is ``distribution.sample(seed, i)``
+    n: int  #: number of tasks, indices ``0 .. n-1``
+    starts: int = 1  #: multi-start count of the exact OCP
+    time_limit: float = 60.0  #: per-start solver CPU limit (s); the worker guard adds a margin
+    shard_size: int = 64  #: records per shard (the unit that is committed atomically)
+    ocp: dict[str, Any] = field(default_factory=dict)  #: resolved ``OCPConfig`` as a dict
+
+    def __post_init__(self) -> None:
+        if self.n < 1:
+            raise ValueError(f"n: must be at least 1, got {self.n}")
+        if self.seed < 0:
+            raise ValueError(f"seed: must not be negative, got {self.seed}")
+        if self.starts < 1:
+            raise ValueError(f"starts: must be at least 1, got {self.starts}")
+        if not (math.isfinite(self.time_limit) and self.time_limit > 0):
+            raise ValueError(f"time_limit: must be a positive number of seconds, got {self.time_limit}")
+        if self.shard_size < 1:
+            raise ValueError(f"shard_size: must be at least 1, got {self.shard_size}")
+
+    @classmethod
+    def create(
+        cls,
+        distribution: dict[str, Any],
+        seed: int,
+        n: int,
+        starts: int = 1,
+        time_limit: float = 60.0,
+        shard_size: int = 64,
+    ) -> JobConfig:
+        """A config with the OCP settings resolved from the current ``OCPConfig`` defaults."""
+        from armtraj.ocp import OCPConfig
+
+        ocp = asdict(OCPConfig(max_cpu_time=float(time_limit)))
+        return cls(distribution, int(seed), int(n), int(starts), float(time_limit),
+                   int(shard_size), ocp)
+
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(asdict(self)))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> JobConfig:
+        return cls(**d)
+
+    @property
+    def n_shards(self) -> int:
+        return -(-self.n // self.shard_size)
+
+    def shard_range(self, shard: int) -> range:
+        lo = shard * self.shard_size
+        return range(lo, min(lo + self.shard_size, self.n))
+
+    @property
+    def guard_s(self) -> float:
+        """Wall-time limit of one task in a worker before the worker is killed."""
+        return self.starts * self.time_limit + GUARD_GRACE_S
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.distribution["goal_ranges"])
+
+    @property
+    def max_circles(self) -> int:
+        return int(self.distribution["circle_count"][1])
+
+    @property
+    def intervals(self) -> int:
+        return int(self.ocp["N"])
+
+
+class TaskSolver:
+    """Solves records of one job in one process; the OCP is built on first use and reused."""
+
+    def __init__(self, job: JobConfig):
+        from armtraj.datagen.distributions import TaskDistribution
+        from armtraj.ocp import OCPConfig
+
+        self.job = job
+        self.distribution = TaskDistribution.from_dict(job.distribution)
+        self.ocp_config = OCPConfig(**job.ocp)
+
+    def record(self, index: int) -> dict[str, Any]:
+        """The record of task ``index``; never raises for a solver or task failure."""
+        from armtraj.exact import solve
+        from armtraj.problem import ProblemError
+        from armtraj.verify import verify
+
+        inject_fault(index)
+        began = time.perf_counter()
+        try:
+            problem = self.distribution.sample(self.job.seed, index)
+        except ProblemError as err:
+            return failed_record(self.job, index, f"task draw: {err}", time.perf_counter() - began)
+        traj = solve(problem, starts=self.job.starts, config=self.ocp_config)
+        report = verify(problem, traj)
+        wall = time.perf_counter() - began
+        has_traj = len(traj.t) > 0
+        return {
+            "index": int(index),
+            "task": problem.to_dict(),
+            "t": traj.t if has_traj else None,
+            "q": traj.q if has_traj else None,
+            "qd": traj.qd if has_traj else None,
+            "tau": traj.tau if has_traj else None,
+            "status": traj.status,
+            "message": traj.message,
+            "iterations": int(traj.iterations),
+            "starts_tried": int(traj.extra.get("starts_tried", 0)),
+            "starts_ok": int(traj.extra.get("starts_ok", 0)),
+            "start_t_f": traj.extra.get("start_t_f", []),
+            "verify": report.to_dict(),
+            "wall_time_s": wall,
+            "solve_time_s": float(traj.solve_time_s),
+        }
+
+
+def failed_record(job: JobConfig, index: int, message: str, wall_time_s: float) -> dict[str, Any]:
+    """A ``failed`` record for a task that produced no result (time limit, dead worker)."""
+    from armtraj.datagen.distributions import TaskDistribution
+    from armtraj.problem import ProblemError
+
+    try:
+        task = TaskDistribution.from_dict(job.distribution).sample(job.seed, index).to_dict()
+    except ProblemError:
+        task = None
+    return {
+        "index": int(index),
+        "task": task,
+        "t": None,
+        "q": None,
+        "qd": None,
+        "tau": None,
+        "status": "failed",
+        "message": message,
+        "iterations": 0,
+        "starts_tried": 0,
+        "starts_ok": 0,
+        "start_t_f": [],
+        "verify": None,
+        "wall_time_s": float(wall_time_s),
+        "solve_time_s": 0.0,
+    }
+
+
+def deterministic_info(record: dict[str, Any]) -> dict[str, Any]:
+    """The hashed, JSON-able part of a record besides its arrays (no wall times)."""
+    return {
+        "index": record["index"],
+        "task": record["task"],
+        "status": record["status"],
+        "message": record["message"],
+        "iterations": record["iterations"],
+        "starts_tried": record["starts_tried"],
+        "starts_ok": record["starts_ok"],
+        "start_t_f": record["start_t_f"],
+        "verify": record["verify"],
+    }
+
+
+def canonical_json(value: Any) -> str:
+    """JSON with sorted keys and no NaN: the same value always gives the same text."""
+    return json.dumps(_finite(value), sort_keys=True, separators=(",", ":"))
+
+
+def record_hash(info: dict[str, Any], arrays: dict[str, np.ndarray | None]) -> str:
+    """SHA-256 over the deterministic info and the solution arrays (float64, little endian)."""
+    h = hashlib.sha256(canonical_json(info).encode())
+    for name in ("t", "q", "qd", "tau"):
+        arr = arrays.get(name)
+        h.update(name.encode())
+        if arr is not None:
+            h.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
+def digest(hashes: list[str]) -> str:
+    """The dataset digest: SHA-256 over every record's hash in index order."""
+    h = hashlib.sha256()
+    for value in hashes:
+        h.update(value.encode())
+    return h.hexdigest()
+
+
+def inject_fault(index: int) -> None:
+    """Test hook (see ``FAULT_ENV``): simulate a crashing or hanging worker on one task."""
+    spec = os.environ.get(FAULT_ENV)
+    if not spec:
+        return
+    kind, _, rest = spec.partition(":")
+    target, _, marker = rest.partition(":")
+    if not target.isdigit() or int(target) != index:
+        return
+    if kind == "crash-once" and marker and not os.path.exists(marker):
+        with open(marker, "w") as f:
+            f.write("crashed\n")
+        os._exit(17)
+    if kind == "hang":
+        time.sleep(10_000)
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
