@@ -1,0 +1,98 @@
+"""The summary table: one row of numbers per method, from results.jsonl rows alone.
+
+Definitions (also printed under the report's table):
+- ``tasks``: pairs of the method in the summarised group; ``crashes``: pairs whose call raised.
+- ``feasible_pct``: 100 * verified-feasible pairs / tasks.
+- ``solved_pct``: the same over the tasks some method solved (verified) -- how often the method
+  finds a feasible trajectory where one is known to exist.
+- ``wall_median_s``, ``wall_p95_s``: over every pair whose call returned or raised, failures
+  included (a slow failure costs as much time as a slow success). Percentiles are numpy's
+  default (linear interpolation).
+- ``speedup``: median wall time of ``exact`` / median wall time of the method (None without
+  ``exact``).
+- ``gap_median``, ``gap_p95``: t_f / best verified t_f of the task - 1, over the method's
+  verified-feasible pairs (a fraction; the report shows percent).
+- ``t_f_median_s``: over verified-feasible pairs.
+- ``fallback_pct``: 100 * pairs that used the fallback / pairs that report one (None when the
+  method has no fallback).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from armtraj.eval.methods import BASELINE
+
+#: Summary keys in table order.
+SUMMARY_KEYS = (
+    "method",
+    "tasks",
+    "feasible_pct",
+    "solved_pct",
+    "wall_median_s",
+    "wall_p95_s",
+    "speedup",
+    "gap_median",
+    "gap_p95",
+    "t_f_median_s",
+    "fallback_pct",
+    "crashes",
+)
+
+
+def _pct(values: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(values, q)) if len(values) else None
+
+
+def _walls(rows: Sequence[dict]) -> list[float]:
+    """Wall times of the calls that returned or raised (a killed worker's call has none)."""
+    return [r["wall_time_s"] for r in rows if r.get("wall_time_s") is not None]
+
+
+def method_order(rows: Sequence[dict], preferred: Sequence[str] = ()) -> list[str]:
+    """Methods in ``preferred`` order first, then any others in first-seen order."""
+    seen = {r["method"] for r in rows}
+    order = [m for m in preferred if m in seen]
+    for r in rows:
+        if r["method"] not in order:
+            order.append(r["method"])
+    return order
+
+
+def summarise(rows: Sequence[dict], methods: Sequence[str] = (), group: str = "main") -> list[dict]:
+    """One dict per method (keys ``SUMMARY_KEYS``) over the rows of ``group``."""
+    rows = [r for r in rows if r.get("group", "main") == group]
+    solved = {r["task"] for r in rows if r["feasible"]}
+    by_method = {m: [r for r in rows if r["method"] == m] for m in method_order(rows, methods)}
+    walls = {m: np.array(_walls(rs), float) for m, rs in by_method.items()}
+    medians = {m: _pct(w, 50) for m, w in walls.items()}
+    table = []
+    for m, rs in by_method.items():
+        wall = walls[m]
+        gaps = np.array([r["gap"] for r in rs if r["feasible"] and r["gap"] is not None], float)
+        t_f = np.array([r["t_f"] for r in rs if r["feasible"]], float)
+        on_solved = [r for r in rs if r["task"] in solved]
+        reporting = [r for r in rs if r.get("fallback") is not None]
+        base = medians.get(BASELINE)
+        table.append(
+            {
+                "method": m,
+                "tasks": len(rs),
+                "feasible_pct": 100.0 * sum(r["feasible"] for r in rs) / len(rs),
+                "solved_pct": 100.0 * sum(r["feasible"] for r in on_solved) / len(on_solved)
+                if on_solved
+                else None,
+                "wall_median_s": medians[m],
+                "wall_p95_s": _pct(wall, 95),
+                "speedup": base / medians[m] if base is not None and medians[m] else None,
+                "gap_median": _pct(gaps, 50),
+                "gap_p95": _pct(gaps, 95),
+                "t_f_median_s": _pct(t_f, 50),
+                "fallback_pct": 100.0 * sum(r["fallback"] for r in reporting) / len(reporting)
+                if reporting
+                else None,
+                "crashes": sum(r.get("error") is not None for r in rs),
+            }
+        )
+    return table

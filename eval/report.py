@@ -1,0 +1,577 @@
+"""The report of an evaluation folder: summary.json, report.md, self-contained report.html.
+
+Everything here is computed from the folder's files (results.jsonl, runs.jsonl, eval.json,
+problems/, trajectories/), so a report can be re-rendered at any time with
+``armtraj eval --report-only --out DIR``. The document is built once as a list of blocks and
+rendered twice, to Markdown (plots as PNG files beside it) and to HTML (plots embedded).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from armtraj.eval.methods import BASELINE, REFERENCE
+from armtraj.eval.metrics import method_order, summarise
+from armtraj.eval.results import problem_path, read_rows, read_runs, trajectory_path
+
+#: The paper's Table 2: (t_f in s, solve time in s) of cases 1-4 (MATLAB/PROPT).
+PAPER_TABLE2 = ((0.2282, 55.7482), (0.3562, 63.5554), (0.3275, 36.4543), (0.3144, 106.3900))
+#: Tasks drawn with every method's path.
+PATH_FIGURES = 4
+#: Infeasible pairs listed by name.
+FAILURE_ROWS = 25
+
+DASH = "–"
+
+
+# ---------------------------------------------------------------- number formats (one place)
+
+
+def fmt_pct(x: float | None) -> str:
+    return DASH if x is None else f"{x:.1f}"
+
+
+def fmt_ms(seconds: float | None) -> str:
+    return DASH if seconds is None else f"{seconds * 1e3:.4g}"
+
+
+def fmt_speedup(x: float | None) -> str:
+    return DASH if x is None else f"{x:.3g}x"
+
+
+def fmt_gap(gap: float | None) -> str:
+    return DASH if gap is None else f"{gap * 100:.3f}"
+
+
+def fmt_s(seconds: float | None, digits: int = 4) -> str:
+    return DASH if seconds is None else f"{seconds:.{digits}f}"
+
+
+#: Summary table: (header, summary key, formatter).
+SUMMARY_COLUMNS = (
+    ("method", "method", str),
+    ("tasks", "tasks", str),
+    ("feasible %", "feasible_pct", fmt_pct),
+    ("feasible % of solved", "solved_pct", fmt_pct),
+    ("median wall (ms)", "wall_median_s", fmt_ms),
+    ("p95 wall (ms)", "wall_p95_s", fmt_ms),
+    ("speed-up vs exact", "speedup", fmt_speedup),
+    ("median gap (%)", "gap_median", fmt_gap),
+    ("p95 gap (%)", "gap_p95", fmt_gap),
+    ("median t_f (s)", "t_f_median_s", fmt_s),
+    ("fallback %", "fallback_pct", fmt_pct),
+    ("crashes", "crashes", str),
+)
+
+
+def summary_cells(summary: Sequence[dict]) -> tuple[list[str], list[list[str]]]:
+    header = [c[0] for c in SUMMARY_COLUMNS]
+    return header, [[fmt(row[key]) for _, key, fmt in SUMMARY_COLUMNS] for row in summary]
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    def line(cells: Sequence[str]) -> str:
+        return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+
+    return "\n".join([line(header), line(["---"] * len(header)), *map(line, rows)])
+
+
+def summary_markdown(summary: Sequence[dict]) -> str:
+    """The summary table as Markdown (what the README's benchmark table is)."""
+    return markdown_table(*summary_cells(summary))
+
+
+# ---------------------------------------------------------------- document blocks
+
+
+@dataclass(frozen=True)
+class Block:
+    kind: str  #: "h1", "h2", "p", "table", "image", "code"
+    text: str = ""  #: heading, paragraph, caption or code
+    header: tuple[str, ...] = ()
+    rows: tuple[tuple[str, ...], ...] = ()
+    path: str = ""  #: image file, relative to the folder
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]], text: str = "") -> Block:
+    return Block("table", text, tuple(header), tuple(tuple(r) for r in rows))
+
+
+def render_markdown(blocks: Sequence[Block]) -> str:
+    parts = []
+    for b in blocks:
+        if b.kind == "h1":
+            parts.append(f"# {b.text}")
+        elif b.kind == "h2":
+            parts.append(f"## {b.text}")
+        elif b.kind == "p":
+            parts.append(b.text)
+        elif b.kind == "table":
+            parts.append(markdown_table(b.header, b.rows) + (f"\n\n{b.text}" if b.text else ""))
+        elif b.kind == "image":
+            parts.append(f"![{b.text}]({b.path})\n\n*{b.text}*")
+        elif b.kind == "code":
+            parts.append(f"```\n{b.text}\n```")
+    return "\n\n".join(parts) + "\n"
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1150px;
+margin:2em auto;padding:0 1em;color:#222;line-height:1.45}
+h1{border-bottom:2px solid #2f80ed;padding-bottom:.2em}h2{margin-top:1.8em;color:#1b4f9c}
+table{border-collapse:collapse;margin:.8em 0;font-size:.9em}
+th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
+th{background:#eef3fb}td:first-child,th:first-child{text-align:left}
+tr:nth-child(even) td{background:#fafafa}
+figure{margin:1em 0}figure img{max-width:100%;border:1px solid #eee}
+figcaption{font-size:.9em;color:#555}
+pre{background:#f6f8fa;padding:.8em;overflow-x:auto;font-size:.85em}
+.note{font-size:.9em;color:#444}
+"""
+
+
+def _inline(text: str) -> str:
+    """Markdown's `code` and **bold** in paragraphs, as HTML."""
+    import re
+
+    out = html.escape(text)
+    out = re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
+    return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", out)
+
+
+def render_html(blocks: Sequence[Block], folder: Path) -> str:
+    parts = []
+    title = next((b.text for b in blocks if b.kind == "h1"), "armtraj evaluation")
+    for b in blocks:
+        if b.kind in ("h1", "h2"):
+            parts.append(f"<{b.kind}>{html.escape(b.text)}</{b.kind}>")
+        elif b.kind == "p":
+            parts.append(f"<p>{_inline(b.text)}</p>")
+        elif b.kind == "table":
+            head = "".join(f"<th>{html.escape(h)}</th>" for h in b.header)
+            body = "".join(
+                "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in b.rows
+            )
+            note = f'<p class="note">{_inline(b.text)}</p>' if b.text else ""
+            parts.append(
+                f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{note}"
+            )
+        elif b.kind == "image":
+            data = base64.b64encode((folder / b.path).read_bytes()).decode("ascii")
+            parts.append(
+                f'<figure><img alt="{html.escape(b.text)}" src="data:image/png;base64,{data}">'
+                f"<figcaption>{html.escape(b.text)}</figcaption></figure>"
+            )
+        elif b.kind == "code":
+            parts.append(f"<pre>{html.escape(b.text)}</pre>")
+    return (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>\n"
+        + "\n".join(parts)
+        + "\n</body></html>\n"
+    )
+
+
+# ---------------------------------------------------------------- plots
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _colors(methods: Sequence[str]) -> dict[str, str]:
+    cycle = _pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
+    return {m: cycle[i % len(cycle)] for i, m in enumerate(methods)}
+
+
+def plot_wall_times(rows: Sequence[dict], methods: Sequence[str], path: Path) -> Path:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 0.7 * len(methods) + 1.6), layout="constrained")
+    colors = _colors(methods)
+    rng = np.random.default_rng(0)  # jitter only; fixed so the figure is reproducible
+    data = []
+    for i, m in enumerate(methods):
+        w = np.array([r["wall_time_s"] for r in rows if r["method"] == m and r["wall_time_s"]])
+        data.append(w if len(w) else np.array([np.nan]))
+        if len(w):
+            ax.scatter(
+                w, i + rng.uniform(-0.18, 0.18, len(w)), s=8, alpha=0.45, color=colors[m], lw=0
+            )
+    ax.boxplot(
+        data,
+        positions=range(len(methods)),
+        vert=False,
+        widths=0.55,
+        showfliers=False,
+        medianprops={"color": "k"},
+    )
+    ax.set_yticks(range(len(methods)), methods)
+    ax.set_xscale("log")
+    ax.set_xlabel("wall time of one planning call (s, log scale)")
+    ax.invert_yaxis()
+    ax.grid(axis="x", which="both", alpha=0.3)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_gaps(rows: Sequence[dict], methods: Sequence[str], path: Path) -> Path:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
+    colors = _colors(methods)
+    for m in methods:
+        g = np.sort([100 * r["gap"] for r in rows if r["method"] == m and r["gap"] is not None])
+        if len(g):
+            n_all = sum(r["method"] == m for r in rows)
+            ax.step(
+                np.append(g, g[-1]),
+                np.arange(len(g) + 1) / n_all,
+                where="post",
+                color=colors[m],
+                label=m,
+            )
+    ax.set_xscale("symlog", linthresh=0.01)
+    ax.set_xlabel("gap to the best verified t_f of the task (%, symlog)")
+    ax.set_ylabel("fraction of tasks (feasible and within gap)")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_tf_vs_reference(
+    rows: Sequence[dict], methods: Sequence[str], reference: str, path: Path
+) -> Path:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 5.5), layout="constrained")
+    colors = _colors(methods)
+    if reference == "best":
+        ref = {}
+        for r in rows:
+            if r["feasible"] and r["gap"] is not None:
+                ref[r["task"]] = r["t_f"] / (1 + r["gap"])
+    else:
+        ref = {r["task"]: r["t_f"] for r in rows if r["method"] == reference and r["feasible"]}
+    for m in methods:
+        if m == reference:
+            continue
+        pts = [
+            (ref[r["task"]], r["t_f"], r["feasible"])
+            for r in rows
+            if r["method"] == m and r["task"] in ref and r["t_f"] is not None
+        ]
+        ok = np.array([(x, y) for x, y, f in pts if f]).reshape(-1, 2)
+        bad = np.array([(x, y) for x, y, f in pts if not f]).reshape(-1, 2)
+        ax.scatter(ok[:, 0], ok[:, 1], s=14, alpha=0.7, color=colors[m], label=f"{m} (feasible)")
+        if len(bad):
+            ax.scatter(
+                bad[:, 0], bad[:, 1], s=22, marker="x", color=colors[m], label=f"{m} (not feasible)"
+            )
+    if ref:
+        lo, hi = min(ref.values()), max(ref.values())
+        ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="equal")
+    ax.set_xlabel(f"reference t_f (s): {reference}")
+    ax.set_ylabel("method t_f (s)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_feasibility_by_circles(rows: Sequence[dict], methods: Sequence[str], path: Path) -> Path:
+    plt = _pyplot()
+    counts = sorted({r["n_circles"] for r in rows})
+    fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
+    colors = _colors(methods)
+    width = 0.8 / max(len(methods), 1)
+    for i, m in enumerate(methods):
+        pct = []
+        for c in counts:
+            sel = [r["feasible"] for r in rows if r["method"] == m and r["n_circles"] == c]
+            pct.append(100 * np.mean(sel) if sel else np.nan)
+        ax.bar(
+            np.arange(len(counts)) + (i - (len(methods) - 1) / 2) * width,
+            pct,
+            width,
+            color=colors[m],
+            label=m,
+        )
+    tasks = {c: len({r["task"] for r in rows if r["n_circles"] == c}) for c in counts}
+    ax.set_xticks(range(len(counts)), [f"{c}\n({tasks[c]} tasks)" for c in counts])
+    ax.set_xlabel("number of circles")
+    ax.set_ylabel("verified feasible (%)")
+    ax.set_ylim(0, 105)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def pick_path_tasks(rows: Sequence[dict], k: int = PATH_FIGURES) -> list[str]:
+    """Tasks worth drawing: methods disagreeing on feasibility, the largest gap, most circles."""
+    tasks = sorted({r["task"] for r in rows})
+    by_task = {t: [r for r in rows if r["task"] == t] for t in tasks}
+    split = [t for t in tasks if len({r["feasible"] for r in by_task[t]}) > 1]
+    gap = sorted(tasks, key=lambda t: -max((r["gap"] or 0.0) for r in by_task[t]))
+    crowded = sorted(tasks, key=lambda t: -by_task[t][0]["n_circles"])
+    picked: list[str] = []
+    for t in split[:2] + gap[:1] + crowded:
+        if t not in picked and len(picked) < k:
+            picked.append(t)
+    return picked
+
+
+def plot_task_paths(out: Path, task: str, methods: Sequence[str], path: Path) -> Path:
+    from armtraj.plotting import plot_paths
+    from armtraj.problem import Problem
+    from armtraj.trajectory import Trajectory
+
+    problem = Problem.load(problem_path(out, task))
+    feasible = {r["method"]: r["feasible"] for r in read_rows(out) if r["task"] == task}
+    trajs = []
+    for m in methods:
+        tp = trajectory_path(out, m, task)
+        if tp.exists():
+            mark = "ok" if feasible.get(m) else "NOT feasible"
+            trajs.append((f"{m}, {mark}", Trajectory.load(tp)))
+    return plot_paths(problem, trajs, path, title=f"task {task} ({len(problem.circles)} circles)")
+
+
+# ---------------------------------------------------------------- sections
+
+
+def _paper_section(rows: Sequence[dict], methods: Sequence[str], state: dict) -> list[Block]:
+    from armtraj.eval.runner import PAPER_CASES, scenario_path
+
+    blocks = [Block("h2", "The paper's Table 2 beside ours")]
+    paper_rows = [r for r in rows if r.get("group") == "paper"]
+    ran = any(inv["config"].get("paper_cases") for inv in state.get("invocations", []))
+    missing = [k for k in range(1, PAPER_CASES + 1) if not scenario_path(k).exists()]
+    header = ["case", "paper t_f (s)", "paper solve (s)"]
+    for m in methods:
+        header += [f"{m} t_f (s)", f"{m} wall (s)"]
+    table = []
+    for k, (tf, solve) in enumerate(PAPER_TABLE2, start=1):
+        cells = [f"case {k}", fmt_s(tf), fmt_s(solve)]
+        for m in methods:
+            r = next(
+                (r for r in paper_rows if r["task"] == f"paper-case{k}" and r["method"] == m), None
+            )
+            if r is None:
+                cells += [DASH, DASH]
+            else:
+                shown = fmt_s(r["t_f"]) if r["feasible"] else f"not feasible ({r['status']})"
+                cells += [shown, fmt_s(r["wall_time_s"], 3)]
+        table.append(cells)
+    notes = [
+        "Paper: MATLAB/PROPT on the authors' machine; ours: the wall time of one call on the "
+        "machine under Provenance. Ours use the preset's torque and speed limits (DESIGN.md)."
+    ]
+    if not ran:
+        notes.append("The paper's cases were not run in this evaluation (`--no-paper-cases`).")
+    if missing:
+        names = ", ".join(f"`armtraj/scenarios/case{k}.problem.json`" for k in missing)
+        notes.append(f"**Missing scenario files**: {names}; those cases could not be run.")
+    blocks.append(_table(header, table, " ".join(notes)))
+    return blocks
+
+
+def _runs_section(runs: Sequence[dict], methods: Sequence[str]) -> list[Block]:
+    rows = []
+    for m in methods:
+        mine = [r for r in runs if r["method"] == m]
+        if not mine:
+            continue
+        setup = sum(r.get("setup_s", 0.0) for r in mine)
+        warm = sum(r.get("warmup_s", 0.0) for r in mine)
+        n_warm = sum(len(r.get("warmup_tasks", [])) for r in mine)
+        errors = "; ".join(r["setup_error"] for r in mine if r.get("setup_error"))
+        rows.append([m, str(len(mine)), f"{setup:.2f}", f"{warm:.2f}", str(n_warm), errors or DASH])
+    return [
+        Block("h2", "Setup and warm-up (excluded from the timings)"),
+        _table(
+            ["method", "worker runs", "setup (s)", "warm-up (s)", "warm-up calls", "setup errors"],
+            rows,
+            "Each method runs in a process of its own: setup builds the solver or loads the "
+            "model once; warm-up calls the method once per problem shape (arm, circle count, "
+            "body) before the timed calls.",
+        ),
+    ]
+
+
+def _failures_section(rows: Sequence[dict]) -> list[Block]:
+    bad = [r for r in rows if not r["feasible"]]
+    shown = [
+        [
+            r["task"],
+            r["method"],
+            r["status"],
+            str(r["n_circles"]),
+            (r.get("error") or r.get("verify_reason") or "")[:160],
+        ]
+        for r in bad[:FAILURE_ROWS]
+    ]
+    text = f"{len(bad)} pairs not verified feasible"
+    if len(bad) > FAILURE_ROWS:
+        text += f" (first {FAILURE_ROWS} shown; all are in results.jsonl)"
+    return [
+        Block("h2", "Pairs not verified feasible"),
+        _table(["task", "method", "status", "circles", "why"], shown, text + "."),
+    ]
+
+
+def _provenance_section(state: dict) -> list[Block]:
+    invs = state.get("invocations", [])
+    if not invs:
+        return []
+    last = invs[-1]
+    cfg = last["config"]
+    if cfg.get("distribution") is not None:
+        tasks = f"distribution `{cfg['distribution']}`, n = {cfg['n']}, seed = {cfg['seed']}"
+    else:
+        tasks = f"problem files in `{cfg['problems_dir']}`"
+    opts = cfg["options"]
+    lines = [
+        ["command", last["command"]],
+        ["tasks", tasks.replace("`", "")],
+        [
+            "method options",
+            f"starts = {opts['starts']}, model = {opts['model'] or 'shipped'}, "
+            f"rl-model = {opts['rl_model'] or DASH}",
+        ],
+        ["date (UTC)", last["date"]],
+        ["code revision", last.get("git") or "unknown"],
+        ["versions", ", ".join(f"{k} {v}" for k, v in last["versions"].items() if v)],
+        [
+            "machine",
+            f"{last['machine']['cpu']}; {last['machine']['cpu_count']} CPUs "
+            f"({last['machine']['affinity']} usable); {last['machine']['platform']}",
+        ],
+    ]
+    blocks = [Block("h2", "Provenance"), _table(["", "latest invocation"], lines)]
+    if len(invs) > 1:
+        blocks.append(
+            Block(
+                "p",
+                f"This folder was written by {len(invs)} invocations "
+                "(resumed or extended); each one's command and date:",
+            )
+        )
+        blocks.append(Block("code", "\n".join(f"{i['date']}  {i['command']}" for i in invs)))
+    return blocks
+
+
+def build_blocks(out: Path, rows: list[dict], state: dict, summary: list[dict]) -> list[Block]:
+    plots = out / "plots"
+    plots.mkdir(exist_ok=True)
+    methods = method_order(rows, state.get("methods", []))
+    main = [r for r in rows if r.get("group", "main") == "main"]
+    main_methods = method_order(main, methods)
+    n_tasks = len({r["task"] for r in main})
+    reference = REFERENCE if REFERENCE in main_methods else "best"
+    blocks = [
+        Block("h1", "armtraj evaluation"),
+        Block(
+            "p",
+            f"{n_tasks} tasks, {len(main_methods)} methods: {', '.join(main_methods)}. "
+            "Every trajectory is checked by the reference verifier (`armtraj.verify`) "
+            "on what was stored, never by the method's own claim. Gaps are to the best "
+            "verified t_f any method found for the task.",
+        ),
+        Block("h2", "Summary"),
+        _table(
+            *summary_cells(summary),
+            text="Wall time: the call that returns the trajectory, in one process per "
+            f"method, after warm-up. Speed-up: median `{BASELINE}` wall / median "
+            "method wall. Gaps over verified-feasible pairs. 'feasible % of solved': "
+            "over the tasks some method solved. Definitions: `armtraj.eval.metrics`.",
+        ),
+    ]
+    if main:
+        figures = [
+            (
+                plot_wall_times(main, main_methods, plots / "wall_time.png"),
+                "Wall time per call, per method (log scale; box: quartiles, points: tasks).",
+            ),
+            (
+                plot_gaps(main, main_methods, plots / "gap.png"),
+                "Gap distribution: fraction of tasks solved within a given gap of the best t_f.",
+            ),
+            (
+                plot_tf_vs_reference(main, main_methods, reference, plots / "t_f_vs_reference.png"),
+                f"t_f of each method against the reference ({reference}); x: not verified feasible.",
+            ),
+            (
+                plot_feasibility_by_circles(main, main_methods, plots / "feasible_by_circles.png"),
+                "Verified-feasible share by number of circles in the task.",
+            ),
+        ]
+        blocks.append(Block("h2", "Plots"))
+        blocks += [Block("image", cap, path=str(p.relative_to(out))) for p, cap in figures]
+        blocks.append(Block("h2", "Tasks drawn with every method's tool path"))
+        for task in pick_path_tasks(main):
+            p = plot_task_paths(out, task, main_methods, plots / f"paths-{task}.png")
+            blocks.append(
+                Block(
+                    "image",
+                    f"Task {task}: tool paths over the obstacles.",
+                    path=str(p.relative_to(out)),
+                )
+            )
+    blocks += _paper_section(rows, methods, state)
+    blocks += _failures_section(main)
+    blocks += _runs_section(read_runs(out), methods)
+    blocks += _provenance_section(state)
+    return blocks
+
+
+def write_report(out: str | Path) -> list[dict]:
+    """Write summary.json, report.md and report.html for the folder; returns the summary."""
+    from armtraj.eval.runner import EVAL_FILE
+
+    out = Path(out)
+    rows = read_rows(out)
+    state_path = out / EVAL_FILE
+    state = json.loads(state_path.read_text()) if state_path.exists() else {}
+    methods = method_order(rows, state.get("methods", []))
+    summary = summarise(rows, methods, group="main")
+    n_tasks = len({r["task"] for r in rows if r.get("group", "main") == "main"})
+    doc = {
+        "schema": "armtraj.eval-summary/1",
+        "group": "main",
+        "tasks": n_tasks,
+        "baseline": BASELINE,
+        "methods": summary,
+        "markdown": summary_markdown(summary),
+    }
+    (out / "summary.json").write_text(json.dumps(_clean(doc), indent=2) + "\n")
+    blocks = build_blocks(out, rows, state, summary)
+    (out / "report.md").write_text(render_markdown(blocks))
+    (out / "report.html").write_text(render_html(blocks, out))
+    return summary
+
+
+def _clean(value):
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_clean(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
