@@ -12,6 +12,7 @@ import base64
 import html
 import json
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -127,7 +128,7 @@ body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:11
 margin:2em auto;padding:0 1em;color:#222;line-height:1.45}
 h1{border-bottom:2px solid #2f80ed;padding-bottom:.2em}h2{margin-top:1.8em;color:#1b4f9c}
 table{border-collapse:collapse;margin:.8em 0;font-size:.9em}
-th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
+th,td{border:1px solid #ccc;padding:.3em .6em}td.num{text-align:right}td.txt{text-align:left}
 th{background:#eef3fb}td:first-child,th:first-child{text-align:left}
 tr:nth-child(even) td{background:#fafafa}
 figure{margin:1em 0}figure img{max-width:100%;border:1px solid #eee}
@@ -139,11 +140,18 @@ pre{background:#f6f8fa;padding:.8em;overflow-x:auto;font-size:.85em}
 
 def _inline(text: str) -> str:
     """Markdown's `code` and **bold** in paragraphs, as HTML."""
-    import re
-
     out = html.escape(text)
     out = re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
     return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", out)
+
+
+_NUMERIC = re.compile(r"^[-+]?\d[\d.e+-]*x?$|^–$")
+
+
+def _td(cell: str) -> str:
+    """Numbers right-aligned (they compare down a column), text left-aligned."""
+    cls = "num" if _NUMERIC.match(cell) else "txt"
+    return f'<td class="{cls}">{html.escape(cell)}</td>'
 
 
 def render_html(blocks: Sequence[Block], folder: Path) -> str:
@@ -156,9 +164,7 @@ def render_html(blocks: Sequence[Block], folder: Path) -> str:
             parts.append(f"<p>{_inline(b.text)}</p>")
         elif b.kind == "table":
             head = "".join(f"<th>{html.escape(h)}</th>" for h in b.header)
-            body = "".join(
-                "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in b.rows
-            )
+            body = "".join("<tr>" + "".join(_td(c) for c in r) + "</tr>" for r in b.rows)
             note = f'<p class="note">{_inline(b.text)}</p>' if b.text else ""
             parts.append(
                 f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{note}"
@@ -227,26 +233,29 @@ def plot_wall_times(rows: Sequence[dict], methods: Sequence[str], path: Path) ->
     return path
 
 
+def _gapped(rows: Sequence[dict], method: str) -> list[dict]:
+    return [r for r in rows if r["method"] == method and r["gap"] is not None]
+
+
 def plot_gaps(rows: Sequence[dict], methods: Sequence[str], path: Path) -> Path:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
     colors = _colors(methods)
-    for m in methods:
-        g = np.sort([100 * r["gap"] for r in rows if r["method"] == m and r["gap"] is not None])
+    gaps = {m: np.sort([100 * max(r["gap"], 0.0) for r in _gapped(rows, m)]) for m in methods}
+    right = max([1.0] + [1.5 * g[-1] for g in gaps.values() if len(g)])
+    for m, g in gaps.items():
+        n_all = sum(r["method"] == m for r in rows)
         if len(g):
-            n_all = sum(r["method"] == m for r in rows)
-            ax.step(
-                np.append(g, g[-1]),
-                np.arange(len(g) + 1) / n_all,
-                where="post",
-                color=colors[m],
-                label=m,
-            )
+            # Empirical CDF over all the method's tasks: infeasible ones never reach the curve.
+            x = np.concatenate([[0.0], g, [right]])
+            y = np.concatenate([[0.0], np.arange(1, len(g) + 1), [len(g)]]) / n_all
+            ax.step(x, y, where="post", color=colors[m], label=m)
     ax.set_xscale("symlog", linthresh=0.01)
-    ax.set_xlabel("gap to the best verified t_f of the task (%, symlog)")
-    ax.set_ylabel("fraction of tasks (feasible and within gap)")
+    ax.set_xlim(0, right)
+    ax.set_xlabel("gap to the best verified t_f of the task (%, linear below 0.01, log above)")
+    ax.set_ylabel("share of tasks feasible within the gap")
     ax.set_ylim(0, 1.02)
-    ax.grid(alpha=0.3)
+    ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="lower right")
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -315,9 +324,11 @@ def plot_feasibility_by_circles(rows: Sequence[dict], methods: Sequence[str], pa
     ax.set_xticks(range(len(counts)), [f"{c}\n({tasks[c]} tasks)" for c in counts])
     ax.set_xlabel("number of circles")
     ax.set_ylabel("verified feasible (%)")
-    ax.set_ylim(0, 105)
+    ax.set_ylim(0, 100)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(
+        fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 1.16), ncol=len(methods), frameon=False
+    )
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
@@ -430,6 +441,8 @@ def _failures_section(rows: Sequence[dict]) -> list[Block]:
     text = f"{len(bad)} pairs not verified feasible"
     if len(bad) > FAILURE_ROWS:
         text += f" (first {FAILURE_ROWS} shown; all are in results.jsonl)"
+    if not bad:
+        return [Block("h2", "Pairs not verified feasible"), Block("p", "None.")]
     return [
         Block("h2", "Pairs not verified feasible"),
         _table(["task", "method", "status", "circles", "why"], shown, text + "."),
@@ -515,7 +528,7 @@ def build_blocks(out: Path, rows: list[dict], state: dict, summary: list[dict]) 
             ),
             (
                 plot_tf_vs_reference(main, main_methods, reference, plots / "t_f_vs_reference.png"),
-                f"t_f of each method against the reference ({reference}); x: not verified feasible.",
+                f"t_f of each method against the reference ({reference}); x: not verified feasible",
             ),
             (
                 plot_feasibility_by_circles(main, main_methods, plots / "feasible_by_circles.png"),
