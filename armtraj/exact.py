@@ -1,4 +1,4 @@
-"""`solve`: the exact OCP from one or several initial guesses, with an honest status."""
+"""`solve`: the exact OCP from one or several initial guesses, verified, with an honest status."""
 
 from __future__ import annotations
 
@@ -7,10 +7,22 @@ import time
 import numpy as np
 
 from armtraj.geometry import pose_clearance
-from armtraj.ocp import OCPConfig, Structure, is_finite_traj, ocp_for, strip_private
+from armtraj.ocp import (
+    Guess,
+    MinTimeOCP,
+    OCPConfig,
+    Structure,
+    is_finite_traj,
+    ocp_for,
+    strip_private,
+)
 from armtraj.problem import Problem
 from armtraj.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.trajectory import Trajectory
+from armtraj.verify import verify
+
+#: Re-solves with a tighter speed back-off when the verifier sees a bulge between knots.
+BACKOFF_RETRIES = 2
 
 
 def endpoint_infeasibility(problem: Problem) -> str | None:
@@ -32,13 +44,15 @@ def solve(
     *,
     config: OCPConfig | None = None,
     seeds: SeedConfig | None = None,
-    keep_multipliers: bool = False,
+    check: bool = True,
 ) -> Trajectory:
     """Minimum-time trajectory for ``problem``, best of ``starts`` initial guesses.
 
-    Status is ``ok`` when some start converged, ``infeasible`` when the task is proved
-    infeasible or every start ended at a point of local infeasibility, ``failed`` otherwise.
-    Solver failures are reported in the status, never raised.
+    Status is ``ok`` when some start converged (and, with ``check``, the reference verifier
+    accepts it, after tightening the speed back-off if needed), ``infeasible`` when the task
+    is proved infeasible or every start ended at a point of local infeasibility, ``failed``
+    otherwise. Solver failures are reported in the status, never raised. With ``check`` the
+    verifier's report is in ``extra["verify"]``.
     """
     if starts < 1:
         raise ValueError(f"starts: must be at least 1, got {starts}")
@@ -49,7 +63,11 @@ def solve(
     proof = endpoint_infeasibility(problem)
     if proof is not None:
         return Trajectory.failure(
-            n, "infeasible", "exact", proof, solve_time_s=time.perf_counter() - began,
+            n,
+            "infeasible",
+            "exact",
+            proof,
+            solve_time_s=time.perf_counter() - began,
             extra={"starts_tried": 0, "starts_ok": 0},
         )
     ocp = ocp_for(Structure.of(problem), config)
@@ -59,24 +77,59 @@ def solve(
     if ok:
         best = min(ok, key=lambda r: r.t_f)
     else:
-        statuses = {r.status for r in results}
         best = results[0]
-        if statuses == {"infeasible"}:
+        if {r.status for r in results} == {"infeasible"}:
             best.extra["message"] = (
                 f"believed: every one of {len(results)} starts ended at a point of local "
                 "infeasibility"
             )
+    iterations = sum(r.iterations for r in results)
+    if check and best.status == "ok":
+        best, extra_iterations = _verified(ocp, problem, best)
+        iterations += extra_iterations
     best.solve_time_s = time.perf_counter() - began
-    best.iterations = sum(r.iterations for r in results)
+    best.iterations = iterations
     best.extra["starts_tried"] = len(results)
     best.extra["starts_ok"] = len(ok)
     best.extra["start_t_f"] = [r.t_f if r.status == "ok" else None for r in results]
-    if not keep_multipliers:
-        strip_private(best)
+    strip_private(best)
     if best.status != "ok" and not is_finite_traj(best):
         best = Trajectory.failure(
-            n, best.status, "exact", best.message, solve_time_s=best.solve_time_s,
+            n,
+            best.status,
+            "exact",
+            best.message,
+            solve_time_s=best.solve_time_s,
             iterations=best.iterations,
             extra={k: v for k, v in best.extra.items() if k != "message"},
         )
     return best
+
+
+def _verified(ocp: MinTimeOCP, problem: Problem, traj: Trajectory) -> tuple[Trajectory, int]:
+    """Verify; on a speed bulge between knots, re-solve warm with a tighter back-off."""
+    report = verify(problem, traj)
+    backoff = ocp.config.speed_backoff
+    iterations = 0
+    for _ in range(BACKOFF_RETRIES):
+        if report.feasible:
+            break
+        over = max(report.speed_ratio, report.tool_speed_ratio or 0.0) - 1.0
+        if over <= 0:  # not a speed problem: back-off cannot help
+            break
+        backoff += over + 5e-4
+        warm = Guess(
+            traj.t_f, traj.q, traj.qd, traj.tau, traj.extra["_lam_x"], traj.extra["_lam_g"]
+        )
+        retry = ocp.solve(problem, warm, speed_backoff=backoff)
+        iterations += retry.iterations
+        if retry.status != "ok":
+            break
+        traj = retry
+        report = verify(problem, traj)
+    traj.extra["verify"] = report.to_dict()
+    traj.extra["speed_backoff"] = backoff
+    if not report.feasible:
+        traj.status = "failed"
+        traj.extra["message"] = f"converged, but the verifier rejects it: {report.reason}"
+    return traj, iterations

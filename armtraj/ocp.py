@@ -2,11 +2,14 @@
 
 Discretisation (chosen by measurement, see ``bench/bench_discretisation.py``):
 
-- ``N`` uniform intervals of length ``h = t_f / N`` with piecewise-constant torque: exactly
-  what a robot executes and what the verifier simulates.
-- Multiple shooting with ``substeps`` RK4 steps per interval. Joint speeds (and the tool speed)
-  are bounded at the knots *and* at every inner RK4 step, with a small back-off, because a
-  large constant torque makes the speed bulge between knots.
+- ``N = 50`` uniform intervals of length ``h = t_f / N`` with piecewise-constant torque:
+  exactly what a robot executes and what the verifier simulates.
+- Each interval is a 3-point Radau IIA collocation (order 5 at the knots) written in
+  inverse-dynamics form ``H(q) qdd + C + G = tau``: no mass-matrix inverse, so the exact
+  Hessian is cheap (about 8x cheaper per iteration than RK4 multiple shooting, with knot errors
+  around 1e-7). Joint speeds and the tool speed are bounded at the knots *and* at every
+  collocation point, with a small back-off, because a large constant torque makes the speed
+  bulge between knots; ``solve`` verifies and tightens the back-off if it was not enough.
 - Circles: a separating line per (interval, link, circle), parameterised by its normal's
   angle. It must keep the link's end points at both ends of the interval at least
   ``r + clearance`` away, so the convex hull of the two link poses is collision-free; the arm
@@ -43,9 +46,11 @@ class OCPConfig:
     """Discretisation and solver settings of the exact OCP."""
 
     N: int = 50  #: number of intervals (piecewise-constant torque)
-    substeps: int = 2  #: integrator steps per interval; speeds are bounded at each of them
-    integrator: str = "rk4"  #: "rk4" or "midpoint" (explicit RK2)
-    body_points: int = 7  #: sample points per link for the body profile
+    substeps: int = (
+        3  #: collocation points (radau) or RK steps per interval; speeds bounded at each
+    )
+    integrator: str = "radau"  #: "radau" (Radau IIA collocation), "rk4" or "midpoint" (RK2)
+    body_points: int = 5  #: sample points per link for the body profile
     speed_backoff: float = 2e-4  #: relative margin on speed limits inside the OCP
     torque_weight: float = 1e-4  #: weight (s) of mean squared scaled torque: picks a smooth optimum
     max_iter: int = 1000  #: IPOPT iteration cap
@@ -58,8 +63,10 @@ class OCPConfig:
             raise ValueError("OCPConfig: N >= 2, substeps >= 1 and body_points >= 2 required")
         if not 0 <= self.speed_backoff < 0.1:
             raise ValueError("OCPConfig.speed_backoff: must be in [0, 0.1)")
-        if self.integrator not in ("rk4", "midpoint"):
-            raise ValueError(f"OCPConfig.integrator: 'rk4' or 'midpoint', got {self.integrator!r}")
+        if self.integrator not in ("rk4", "midpoint", "radau"):
+            raise ValueError(
+                f"OCPConfig.integrator: rk4, midpoint or radau, not {self.integrator!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -111,20 +118,24 @@ class MinTimeOCP:
         self.n, self.N, self.M, self.K = n, N, M, N * M
         tau_max = np.asarray(arm.torque_limit)
 
-        # --- one RK4 step under constant torque ---------------------------------------------
         x = ca.SX.sym("x", 2 * n)
         u = ca.SX.sym("u", n)
         dt = ca.SX.sym("dt")
-        if self.config.integrator == "rk4":
-            k1 = model.ode(x, u * tau_max)
-            k2 = model.ode(x + dt / 2 * k1, u * tau_max)
-            k3 = model.ode(x + dt / 2 * k2, u * tau_max)
-            k4 = model.ode(x + dt * k3, u * tau_max)
-            x_end = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        else:  # explicit midpoint (RK2)
-            k1 = model.ode(x, u * tau_max)
-            x_end = x + dt * model.ode(x + dt / 2 * k1, u * tau_max)
-        self.step = ca.Function("step", [x, u, dt], [x_end])
+        if self.config.integrator == "radau":
+            self._node_fraction = np.asarray(ca.collocation_points(M, "radau"))
+            self._collocation = self._radau_residual(model, tau_max)
+        else:
+            self._node_fraction = np.arange(1, M + 1) / M
+            if self.config.integrator == "rk4":
+                k1 = model.ode(x, u * tau_max)
+                k2 = model.ode(x + dt / 2 * k1, u * tau_max)
+                k3 = model.ode(x + dt / 2 * k2, u * tau_max)
+                k4 = model.ode(x + dt * k3, u * tau_max)
+                x_end = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            else:  # explicit midpoint (RK2)
+                k1 = model.ode(x, u * tau_max)
+                x_end = x + dt * model.ode(x + dt / 2 * k1, u * tau_max)
+            self.step = ca.Function("step", [x, u, dt], [x_end])
 
         # --- decision variables: states at every RK4 node, knots every M nodes ---------------
         K = N * M
@@ -144,9 +155,20 @@ class MinTimeOCP:
             g.append(ca.vec(expr))
             self._g_kinds.append((kind, expr.numel()))
 
-        U_nodes = ca.horzcat(*[U[:, k] for k in range(N) for _ in range(M)])  # per RK4 step
-        x_next = self.step.map(K)(X[:, :K], U_nodes, ca.repmat(T / K, 1, K))
-        add(x_next - X[:, 1:], "dynamics")
+        if self.config.integrator == "radau":
+            inner = [k * M + j for k in range(N) for j in range(1, M)]
+            residual = self._collocation.map(N)(
+                X[:, 0:K:M],
+                X[:, inner] if inner else ca.SX(2 * n, 0),
+                X[:, M::M],
+                U,
+                ca.repmat(T / N, 1, N),
+            )
+            add(residual, "dynamics")
+        else:
+            U_nodes = ca.horzcat(*[U[:, k] for k in range(N) for _ in range(M)])  # per step
+            x_next = self.step.map(K)(X[:, :K], U_nodes, ca.repmat(T / K, 1, K))
+            add(x_next - X[:, 1:], "dynamics")
         knots = X[:n, ::M]  # q at the N+1 knots
 
         # Circles: per interval, link and circle, a separating normal for both knot poses.
@@ -167,7 +189,7 @@ class MinTimeOCP:
             sep = ca.Function("separation", [qa, qb, th, circ, clear], [ca.vertcat(*rows)])
             add(sep.map(N)(knots[:, :N], knots[:, 1:], TH, P_circ, P_clear), "nonneg")
 
-        # Body: sample points on every link at every knot.
+        # Body: sample points on every link at every node (long intervals sweep far).
         if structure.body is not None:
             qa = ca.SX.sym("q", n)
             pose = model.joint_positions(qa)
@@ -180,7 +202,7 @@ class MinTimeOCP:
                     pt = a + s * (b - a)
                     rows.append(pt[1] - _soft_body_height(structure.body, pt[0]))
             above = ca.Function("above_body", [qa], [ca.vertcat(*rows)])
-            add(above.map(N + 1)(knots) - P_clear, "nonneg")
+            add(above.map(K + 1)(X[:n, :]) - P_clear, "nonneg")  # knots and inner nodes
 
         # Tool speed at every RK4 node.
         if structure.tool_limit:
@@ -209,6 +231,38 @@ class MinTimeOCP:
         self.n_g = sum(size for _, size in self._g_kinds)
         self._n_theta = TH.numel()
 
+    def _radau_residual(self, model, tau_max: np.ndarray) -> ca.Function:
+        """Radau IIA collocation of one interval in inverse-dynamics form (no mass-matrix solve).
+
+        Nodes: the interval's start x0, its inner collocation states and its end x1 (the last
+        Radau point). At each collocation point j, with D the Lagrange derivative matrix,
+        sum_r D[r, j] q_r = h qd_j and H(q_j) sum_r D[r, j] qd_r = h (tau - C(q_j, qd_j) - G(q_j)).
+        """
+        n, d = self.n, self.M
+        tau_grid = np.append(0.0, ca.collocation_points(d, "radau"))
+        D = np.zeros((d + 1, d + 1))  # D[r, j] = derivative of basis r at point j
+        for r in range(d + 1):
+            basis = np.poly1d([1.0])
+            for m in range(d + 1):
+                if m != r:
+                    basis *= np.poly1d([1.0, -tau_grid[m]]) / (tau_grid[r] - tau_grid[m])
+            D[r] = np.polyder(basis)(tau_grid)
+        x0 = ca.SX.sym("x0", 2 * n)
+        z = ca.SX.sym("z", 2 * n, d - 1)
+        x1 = ca.SX.sym("x1", 2 * n)
+        u = ca.SX.sym("u", n)
+        h = ca.SX.sym("h")
+        nodes = ca.horzcat(x0, z, x1)
+        tau = u * tau_max
+        rows = []
+        for j in range(1, d + 1):
+            slope = sum(D[r, j] * nodes[:, r] for r in range(d + 1))
+            qj, qdj = nodes[:n, j], nodes[n:, j]
+            rows.append(slope[:n] - h * qdj)
+            bias = model.coriolis(qj, qdj) + model.gravity(qj)
+            rows.append(model.mass_matrix(qj) @ slope[n:] - h * (tau - bias))
+        return ca.Function("radau", [x0, z, x1, u, h], [ca.vertcat(*rows)])
+
     # ------------------------------------------------------------------------------------
     def pack(self, t_f: float, x_nodes: np.ndarray, u: np.ndarray, theta: np.ndarray):
         """Decision vector from t_f, node states (K+1) x 2n, scaled torques N x n, normals."""
@@ -219,13 +273,17 @@ class MinTimeOCP:
         n, N, K = self.n, self.N, self.K
         w = np.asarray(w, float).ravel()
         nx = 2 * n * (K + 1)
-        return float(w[0]), w[1 : 1 + nx].reshape(K + 1, 2 * n), w[1 + nx : 1 + nx + n * N].reshape(N, n)
+        return (
+            float(w[0]),
+            w[1 : 1 + nx].reshape(K + 1, 2 * n),
+            w[1 + nx : 1 + nx + n * N].reshape(N, n),
+        )
 
     def nodes_from_knots(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Linear interpolation of knot states onto the RK4 nodes."""
         x = np.concatenate([q, qd], axis=1)
-        s_knot = np.arange(self.N + 1) * self.M
-        s_node = np.arange(self.K + 1)
+        s_knot = np.arange(self.N + 1, dtype=float)
+        s_node = np.concatenate([[0.0], (np.arange(self.N)[:, None] + self._node_fraction).ravel()])
         return np.stack([np.interp(s_node, s_knot, x[:, i]) for i in range(x.shape[1])], 1)
 
     def bounds(self, problem: Problem, speed_backoff: float | None = None):
@@ -298,7 +356,10 @@ class MinTimeOCP:
             sol = self.solver(**args)
         except RuntimeError as err:  # evaluation errors (NaN) end as a recorded failure
             return Trajectory.failure(
-                self.n, "failed", "exact", f"solver error: {err}",
+                self.n,
+                "failed",
+                "exact",
+                f"solver error: {err}",
                 solve_time_s=time.perf_counter() - started,
             )
         elapsed = time.perf_counter() - started
@@ -330,9 +391,13 @@ class MinTimeOCP:
         return traj
 
 
-@lru_cache(maxsize=32)
-def ocp_for(structure: Structure, config: OCPConfig = OCPConfig()) -> MinTimeOCP:
+def ocp_for(structure: Structure, config: OCPConfig | None = None) -> MinTimeOCP:
     """The built OCP for a structure, cached per process so every solve reuses it."""
+    return _built_ocp(structure, config or OCPConfig())
+
+
+@lru_cache(maxsize=32)
+def _built_ocp(structure: Structure, config: OCPConfig) -> MinTimeOCP:
     return MinTimeOCP(structure, config)
 
 
@@ -349,6 +414,8 @@ def time_lower_bound(problem: Problem) -> float:
 
 
 def is_finite_traj(traj: Trajectory) -> bool:
-    return bool(len(traj.t)) and all(
-        np.all(np.isfinite(a)) for a in (traj.t, traj.q, traj.qd, traj.tau)
-    ) and math.isfinite(traj.t_f)
+    return (
+        bool(len(traj.t))
+        and all(np.all(np.isfinite(a)) for a in (traj.t, traj.q, traj.qd, traj.tau))
+        and math.isfinite(traj.t_f)
+    )

@@ -27,12 +27,13 @@ class SeedConfig:
     cells_2link: int = 61  #: grid points per joint for 2 links
     cells_3link: int = 21  #: grid points per joint for 3 or more links
     margin: float = 0.8  #: how far (rad) the shoulder's grid extends beyond start and goal
-    slack: float = 1.25  #: t_f guess = slack * path time + pad
-    pad: float = 0.02  #: (s)
+    speed: float = 0.8  #: cruise speed of the guess, as a fraction of the speed limits
+    ramp: float = 0.15  #: fraction of t_f spent accelerating (and braking)
+    pad: float = 0.01  #: added to the t_f guess (s)
 
 
 def path_guess(problem: Problem, waypoints: np.ndarray, N: int, cfg: SeedConfig) -> Guess:
-    """Resample a polyline through joint space onto N intervals, with a trapezoid-ish timing."""
+    """Resample a polyline through joint space onto N intervals, with a trapezoidal timing."""
     waypoints = np.asarray(waypoints, float)
     vmax = np.asarray(problem.arm.velocity_limit)
     seg = np.max(np.abs(np.diff(waypoints, axis=0)) / vmax, axis=1)
@@ -44,11 +45,15 @@ def path_guess(problem: Problem, waypoints: np.ndarray, N: int, cfg: SeedConfig)
         seg = np.array([0.0])
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     total = cum[-1]
-    t_f = cfg.slack * total + cfg.pad
-    # Smooth progress s(t) in [0, 1]: zero speed at both ends.
+    # Trapezoidal progress: short ramps, then a cruise at `cfg.speed` of the limits. Keeping the
+    # guess well inside the speed bounds matters: IPOPT pushes a guess at its bounds inward
+    # by stretching t_f, and then needs hundreds of iterations to shrink it back.
+    ramp = cfg.ramp
+    t_f = total / (cfg.speed * (1 - ramp)) + cfg.pad
     tau = np.linspace(0.0, 1.0, N + 1)
-    s = tau - np.sin(2 * np.pi * tau) / (2 * np.pi)
-    along = s * total
+    rate = np.clip(np.minimum(tau, 1 - tau) / ramp, 0, 1)  # speed profile, 0 at both ends
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]))])
+    along = s / s[-1] * total
     q = np.stack([np.interp(along, cum, waypoints[:, i]) for i in range(waypoints.shape[1])], 1)
     t = tau * t_f
     qd = np.gradient(q, t, axis=0)
@@ -90,8 +95,18 @@ class JointGrid:
         for step in itertools.product((-1, 0, 1), repeat=n):
             if not any(step):
                 continue
-            src = index[tuple(slice(max(0, -s), dim - max(0, s)) for s, dim in zip(step, self.shape, strict=True))]
-            dst = index[tuple(slice(max(0, s), dim - max(0, -s)) for s, dim in zip(step, self.shape, strict=True))]
+            src = index[
+                tuple(
+                    slice(max(0, -s), dim - max(0, s))
+                    for s, dim in zip(step, self.shape, strict=True)
+                )
+            ]
+            dst = index[
+                tuple(
+                    slice(max(0, s), dim - max(0, -s))
+                    for s, dim in zip(step, self.shape, strict=True)
+                )
+            ]
             src, dst = src.ravel(), dst.ravel()
             ok = self.free[src] & self.free[dst]
             src, dst = src[ok], dst[ok]
@@ -128,7 +143,10 @@ def seed_paths(problem: Problem, cfg: SeedConfig, limit: int) -> list[np.ndarray
     straight = np.stack([start, goal])
     line = start + np.linspace(0, 1, 60)[:, None] * (goal - start)
     line_free = bool(
-        np.all(pose_clearance(problem.arm, line, problem.circles_array, problem.body) >= problem.clearance)
+        np.all(
+            pose_clearance(problem.arm, line, problem.circles_array, problem.body)
+            >= problem.clearance
+        )
     )
     paths: list[np.ndarray] = [straight] if line_free else []
     if len(paths) >= limit:
