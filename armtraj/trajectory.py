@@ -38,9 +38,10 @@ class Trajectory:
     def __post_init__(self) -> None:
         self.t = np.asarray(self.t, float).reshape(-1)
         n = np.asarray(self.q).shape[-1] if np.ndim(self.q) == 2 else 0
-        self.q = np.asarray(self.q, float).reshape(-1, n)
-        self.qd = np.asarray(self.qd, float).reshape(-1, n)
-        self.tau = np.asarray(self.tau, float).reshape(-1, n)
+        rows = -1 if n else 0  # numpy cannot infer -1 rows of width 0 (a loaded failure)
+        self.q = np.asarray(self.q, float).reshape(rows, n)
+        self.qd = np.asarray(self.qd, float).reshape(rows, n)
+        self.tau = np.asarray(self.tau, float).reshape(rows, n)
 
     @property
     def t_f(self) -> float:
