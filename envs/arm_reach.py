@@ -1,0 +1,345 @@
+"""`ArmReach-v0`: reach a goal pose at rest in minimum time, on the OCP's own dynamics.
+
+The step holds the torque constant and integrates ``arm.model.ode`` (the function the OCP and
+the verifier use) with fixed-step RK4, compiled once per arm into one CasADi function that
+returns the state at every substep. Limits and obstacles are checked at those substeps, on the
+same grid density as the verifier (``substeps + 1`` points per step, ends included), so an
+episode the env calls a success also passes :func:`armtraj.verify.verify`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from armtraj.arm import Arm, joint_positions_np
+from armtraj.geometry import body_gaps, circle_gaps
+from armtraj.problem import Problem, ProblemError
+from armtraj.verify import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL
+
+#: Gap features are clipped to this distance (m): farther obstacles read as "far".
+_GAP_CLIP = 0.3
+#: Angle features are clipped to this magnitude (rad); a valid pose never comes close.
+_ANGLE_CLIP = 4 * math.pi
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms of `ArmReach-v0` (see the env docstring for the formula)."""
+
+    time_penalty: float = 0.1  #: cost per step: the minimum-time objective
+    shaping_weight: float = 1.0  #: weight of the potential-based shaping term
+    success_bonus: float = 10.0  #: paid once when the terminal tolerances are met
+    failure_penalty: float = 30.0  #: paid once on collision or a speed-limit violation
+
+    def __post_init__(self) -> None:
+        for name in ("time_penalty", "shaping_weight", "success_bonus", "failure_penalty"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"RewardConfig.{name}: must be finite and >= 0, got {value}")
+
+
+def potential(q: np.ndarray, qd: np.ndarray, goal: np.ndarray) -> float:
+    """Shaping potential: minus the log-distance to the success box, in tolerance units.
+
+    Logarithms keep a gradient at every scale, from a radian away down to the 1e-3 rad and
+    1e-2 rad/s tolerances, where a linear distance would be flat.
+    """
+    e_q = float(np.max(np.abs(q - goal))) / GOAL_Q_TOL
+    e_qd = float(np.max(np.abs(qd))) / GOAL_QD_TOL
+    return -(math.log1p(e_q) + math.log1p(e_qd))
+
+
+class ArmReachEnv(gym.Env):
+    """Move a planar arm from rest to a goal pose at rest, as fast as possible, around obstacles.
+
+    ## Description
+
+    One episode is one armtraj planning task (`armtraj.problem/1`): an n-link planar arm starts
+    at rest at ``start`` and must come to rest at ``goal`` without touching the circles or the
+    robot's body profile and within its torque and speed limits. Tasks are drawn from a task
+    distribution (``hera-reach`` by default) with the env's seeded generator, or given with
+    ``reset(options={"problem": problem})`` (a :class:`~armtraj.problem.Problem` or its dict).
+    The dynamics are the OCP's (``arm.model.ode``); torque is held over each control period
+    ``dt`` and integrated with ``substeps`` RK4 steps.
+
+    ## Action Space
+
+    ``Box(-1, 1, (n,), float32)``: joint torques as fractions of the arm's torque limits.
+
+    ## Observation Space
+
+    ``Box(float32)`` of size ``8 n + 5 m + 1`` for ``m = max_circles`` slots (n = 2, m = 3: 32):
+
+    | part                      | size | meaning                                         |
+    |---------------------------|------|-------------------------------------------------|
+    | ``q``                     | n    | joint angles (rad)                              |
+    | ``qd / velocity_limit``   | n    | joint speeds as fractions of their limits       |
+    | ``goal``                  | n    | goal angles (rad)                               |
+    | ``goal - q``              | n    | error (rad)                                     |
+    | ``tanh((goal - q) / 0.01)``| n   | the error at fine scale, for the final approach |
+    | ``tanh(qd / 0.1)``        | n    | the speed at fine scale, for stopping           |
+    | joint positions           | 2n   | x, y of joints 1..n (m, tool last)              |
+    | ``(x, y, r, mask, gap)``  | 5m   | circle slots, zero-padded, mask 1 if present,   |
+    |                           |      | gap = arm-to-circle distance clipped to 0.3 m   |
+    | body gap                  | 1    | arm height over the body, clipped to 0.3 m      |
+
+    ## Rewards
+
+    ``r = -time_penalty + shaping_weight * (phi(s') - phi(s)) + success_bonus * success
+    - failure_penalty * failure`` with ``phi = -(log1p(max|q - goal| / 1e-3) +
+    log1p(max|qd| / 1e-2))``. The shaping is potential-based, so it telescopes to
+    ``phi(s_T) - phi(s_0)``: it rewards ending near the goal at rest and leaves the
+    minimum-time objective intact (``phi(s_T)`` is not zeroed at failures, so a crash does not
+    collect the potential of the goal). The failure penalty exceeds what the time penalty could
+    cost over a whole episode's horizon of a few seconds, so crashing never pays.
+
+    ## Starting State
+
+    The task's ``start`` pose at zero speed.
+
+    ## Episode End
+
+    Terminated with success when ``max|q - goal| <= 1e-3`` rad and ``max|qd| <= 1e-2`` rad/s at
+    the end of a step (DESIGN.md's terminal tolerances). Terminated with failure when, at any
+    substep, a link penetrates a circle or the body profile, a joint leaves its limits, or a
+    joint speed exceeds its limit by more than the verifier's relative 1e-3: speed limits are
+    enforced by termination, exactly as the verifier judges them. ``info`` has ``outcome``
+    (``running``, ``success``, ``collision``, ``speed``, ``joint_limit``) and ``is_success``.
+
+    ## Episode Truncation
+
+    By the ``TimeLimit`` of the registration: ``max_episode_steps=200`` (2 s at the default
+    ``dt``; the exact optimum of ``hera-reach`` tasks is 0.1-0.6 s).
+
+    ## Arguments
+
+    ``gymnasium.make("armtraj/ArmReach-v0", distribution="hera-reach", dt=0.01, substeps=20,
+    max_circles=3, reward=None, render_mode=None)``. ``distribution`` is a built-in name or a
+    distribution file (:func:`armtraj.datagen.distributions.get_distribution`); ``reward`` a
+    :class:`RewardConfig` or its dict. ``dt = 0.01`` s is about 1/30 of a typical optimal
+    motion, fine enough to lose at most a few percent of t_f to the control grid, coarse enough
+    that an episode is 20-60 decisions long.
+
+    ## Version History
+
+    * v0: first version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(
+        self,
+        distribution: str = "hera-reach",
+        dt: float = 0.01,
+        substeps: int = 20,
+        max_circles: int = 3,
+        reward: RewardConfig | dict | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        from armtraj.datagen.distributions import get_distribution
+
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: must be a positive number of seconds, got {dt}")
+        if substeps < 1:
+            raise ValueError(f"substeps: must be at least 1, got {substeps}")
+        if max_circles < 0:
+            raise ValueError(f"max_circles: must not be negative, got {max_circles}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode: expected one of {self.metadata['render_modes']}")
+        self.distribution = get_distribution(distribution)
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self.max_circles = int(max_circles)
+        self.reward_config = RewardConfig(**reward) if isinstance(reward, dict) else (
+            reward or RewardConfig()
+        )
+        self.render_mode = render_mode
+        self.n = self.distribution.sample(seed=0, index=0).arm.n
+
+        n, m = self.n, self.max_circles
+        self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
+        size = 8 * n + 5 * m + 1
+        high = np.full(size, _ANGLE_CLIP, np.float32)  # every feature is clipped to this box
+        self.observation_space = spaces.Box(-high, high, (size,), np.float32)
+
+        self._steppers: dict[Arm, ca.Function] = {}
+        self.problem: Problem | None = None
+        self._x = np.zeros(2 * n)
+        self._steps = 0
+        self._figure = None
+
+    # ----------------------------------------------------------------- dynamics
+
+    def _stepper(self, arm: Arm) -> ca.Function:
+        """RK4 over one control period as one CasADi function: states at every substep."""
+        if arm not in self._steppers:
+            n = arm.n
+            x0 = ca.SX.sym("x", 2 * n)
+            tau = ca.SX.sym("tau", n)
+            h = ca.SX.sym("h")
+            states = [x0]
+            x = x0
+            for _ in range(self.substeps):
+                k1 = arm.model.ode(x, tau)
+                k2 = arm.model.ode(x + h / 2 * k1, tau)
+                k3 = arm.model.ode(x + h / 2 * k2, tau)
+                k4 = arm.model.ode(x + h * k3, tau)
+                x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                states.append(x)
+            self._steppers[arm] = ca.Function("step", [x0, tau, h], [ca.horzcat(*states)])
+        return self._steppers[arm]
+
+    # ------------------------------------------------------------- observation
+
+    def _obs(self, body_gap: float | None = None) -> np.ndarray:
+        """Observation of the current state; ``body_gap`` if the caller already has it."""
+        p = self.problem
+        n = self.n
+        q, qd = self._x[:n], self._x[n:]
+        goal = np.asarray(p.goal)
+        vlim = np.asarray(p.arm.velocity_limit)
+        joints = joint_positions_np(p.arm, q)[1:].reshape(-1)
+        slots = np.zeros((self.max_circles, 5))
+        circles = p.circles_array
+        if len(circles):
+            gaps = circle_gaps(p.arm, q, circles).min(axis=0)
+            slots[: len(circles), :3] = circles
+            slots[: len(circles), 3] = 1.0
+            slots[: len(circles), 4] = np.clip(gaps, -_GAP_CLIP, _GAP_CLIP)
+        if body_gap is None:
+            body_gap = _GAP_CLIP if p.body is None else float(np.min(body_gaps(p.arm, q, p.body)))
+        body = float(np.clip(body_gap, -_GAP_CLIP, _GAP_CLIP))
+        obs = np.concatenate(
+            [
+                q,
+                qd / vlim,
+                goal,
+                goal - q,
+                np.tanh((goal - q) / 0.01),
+                np.tanh(qd / 0.1),
+                joints,
+                slots.reshape(-1),
+                [body],
+            ]
+        )
+        return np.clip(obs, -_ANGLE_CLIP, _ANGLE_CLIP).astype(np.float32)
+
+    def _info(self, outcome: str) -> dict[str, Any]:
+        n = self.n
+        return {
+            "outcome": outcome,
+            "is_success": outcome == "success",
+            "t": self._steps * self.dt,
+            "q": self._x[:n].copy(),
+            "qd": self._x[n:].copy(),
+        }
+
+    # ---------------------------------------------------------------- gym API
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        problem = (options or {}).get("problem")
+        if problem is None:
+            problem = self.distribution.sample(seed=int(self.np_random.integers(2**31)), index=0)
+        elif isinstance(problem, dict):
+            problem = Problem.from_dict(problem)
+        elif not isinstance(problem, Problem):
+            raise ProblemError(
+                f"options['problem']: expected a Problem or its dict, got {type(problem).__name__}"
+            )
+        if problem.arm.n != self.n:
+            raise ProblemError(f"problem.arm: this env has {self.n} joints, got {problem.arm.n}")
+        if len(problem.circles) > self.max_circles:
+            raise ProblemError(
+                f"problem.circles: {len(problem.circles)} circles, this env has "
+                f"max_circles={self.max_circles}"
+            )
+        self.problem = problem
+        self._x = np.concatenate([np.asarray(problem.start, float), np.zeros(self.n)])
+        self._steps = 0
+        return self._obs(), self._info("running")
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self.problem is None:
+            raise RuntimeError("ArmReachEnv.step: call reset() first")
+        p, n, cfg = self.problem, self.n, self.reward_config
+        a = np.clip(np.asarray(action, float).reshape(n), -1.0, 1.0)
+        tau = a * np.asarray(p.arm.torque_limit)
+        goal = np.asarray(p.goal)
+        phi0 = potential(self._x[:n], self._x[n:], goal)
+        states = np.asarray(self._stepper(p.arm)(self._x, tau, self.dt / self.substeps)).T
+        self._x = states[-1].copy()
+        self._steps += 1
+        body = None if p.body is None else body_gaps(p.arm, states[:, :n], p.body).min(axis=-1)
+        outcome = self._judge(states, body)
+        q, qd = self._x[:n], self._x[n:]
+        reward = -cfg.time_penalty + cfg.shaping_weight * (potential(q, qd, goal) - phi0)
+        if outcome == "success":
+            reward += cfg.success_bonus
+        elif outcome != "running":
+            reward -= cfg.failure_penalty
+        obs = self._obs(None if body is None else float(body[-1]))
+        return obs, float(reward), outcome != "running", False, self._info(outcome)
+
+    def _judge(self, states: np.ndarray, body: np.ndarray | None) -> str:
+        """Outcome of the step from the states at its substeps and their body gaps."""
+        p, n = self.problem, self.n
+        q, qd = states[:, :n], states[:, n:]
+        if not np.all(np.isfinite(states)):
+            return "speed"
+        if np.any(np.abs(qd) > np.asarray(p.arm.velocity_limit) * (1 + SPEED_RTOL)):
+            return "speed"
+        if p.circles and circle_gaps(p.arm, q, p.circles_array).min() < 0:
+            return "collision"
+        if body is not None and np.min(body) < 0:
+            return "collision"
+        if p.arm.joint_limits is not None:
+            lo, hi = np.asarray(p.arm.joint_limits).T
+            if np.any(q < lo) or np.any(q > hi):
+                return "joint_limit"
+        if p.tool_speed_limit is not None:
+            from armtraj.arm import tool_velocity_np
+
+            v = np.linalg.norm(tool_velocity_np(p.arm, q, qd), axis=-1)
+            if np.max(v) > p.tool_speed_limit * (1 + SPEED_RTOL):
+                return "speed"
+        x = states[-1]
+        if (
+            np.max(np.abs(x[:n] - np.asarray(p.goal))) <= GOAL_Q_TOL
+            and np.max(np.abs(x[n:])) <= GOAL_QD_TOL
+        ):
+            return "success"
+        return "running"
+
+    # --------------------------------------------------------------- rendering
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array" or self.problem is None:
+            return None
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        from armtraj.plotting import draw_scene
+
+        fig = Figure(figsize=(4, 3), dpi=80)
+        canvas = FigureCanvasAgg(fig)
+        ax = fig.add_subplot()
+        draw_scene(ax, self.problem)
+        pts = joint_positions_np(self.problem.arm, self._x[: self.n])
+        ax.plot(pts[:, 0], pts[:, 1], "-o", color="#2f80ed", lw=3, ms=4)
+        ax.set_title(f"t = {self._steps * self.dt:.3f} s", fontsize=8)
+        fig.tight_layout()
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+    def close(self) -> None:
+        self._steppers.clear()

@@ -1,0 +1,409 @@
+"""stable-baselines3 baselines on `ArmReach-v0`: configuration, training, deterministic rollouts.
+
+A run folder holds ``config.yaml`` (the resolved configuration and the command), ``model.zip``
+(final), ``best_model.zip`` (best on the fixed held-out evaluation tasks), ``checkpoints/``
+(SB3 zips with replay buffers, for ``--resume``), ``evaluations.npz`` and ``train.json``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from armtraj.problem import Problem, ProblemError
+from armtraj.trajectory import Trajectory
+
+ALGOS = ("sac", "td3", "ppo")
+#: File names inside a run folder.
+CONFIG_FILE, FINAL_MODEL, BEST_MODEL = "config.yaml", "model.zip", "best_model.zip"
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Constructor arguments of `ArmReach-v0` used by a run (the ``env`` section)."""
+
+    dt: float = 0.01  #: control period (s)
+    substeps: int = 20  #: RK4 steps per control period
+    max_circles: int = 3  #: circle slots in the observation
+    max_episode_steps: int = 200  #: truncation horizon (steps)
+    reward: dict[str, float] = field(default_factory=dict)  #: RewardConfig fields
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ProblemError(f"env.dt: must be positive, got {self.dt}")
+        if self.substeps < 1 or self.max_circles < 0 or self.max_episode_steps < 1:
+            raise ProblemError("env: substeps >= 1, max_circles >= 0, max_episode_steps >= 1")
+        from armtraj.envs.arm_reach import RewardConfig
+
+        try:
+            RewardConfig(**self.reward)
+        except (TypeError, ValueError) as err:
+            raise ProblemError(f"env.reward: {err}") from None
+
+    def make_kwargs(self, distribution: str) -> dict[str, Any]:
+        """Keyword arguments for ``gymnasium.make``."""
+        return {
+            "distribution": distribution,
+            "dt": self.dt,
+            "substeps": self.substeps,
+            "max_circles": self.max_circles,
+            "reward": dict(self.reward),
+            "max_episode_steps": self.max_episode_steps,
+        }
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training-loop settings (the ``train`` section)."""
+
+    n_envs: int = 1  #: parallel environments
+    eval_freq: int = 10_000  #: steps between evaluations
+    eval_episodes: int = 50  #: fixed held-out tasks per evaluation
+    eval_seed: int = 1_000_003  #: distribution seed of those tasks
+    checkpoint_freq: int = 50_000  #: steps between checkpoints
+    max_minutes: float | None = None  #: wall-clock budget (min); None for no limit
+    torch_threads: int = 1  #: torch intra-op threads
+
+    def __post_init__(self) -> None:
+        for name in ("n_envs", "eval_freq", "eval_episodes", "checkpoint_freq", "torch_threads"):
+            if getattr(self, name) < 1:
+                raise ProblemError(f"train.{name}: must be at least 1, got {getattr(self, name)}")
+        if self.max_minutes is not None and not self.max_minutes > 0:
+            raise ProblemError(f"train.max_minutes: must be positive, got {self.max_minutes}")
+
+
+# ----------------------------------------------------------------------- configuration
+
+
+def default_config() -> dict[str, Any]:
+    """The packaged ``rl.yaml``."""
+    from importlib.resources import files
+
+    import yaml
+
+    return yaml.safe_load(files("armtraj.envs").joinpath("rl.yaml").read_text())
+
+
+def _merge(base: dict, over: dict, where: str = "") -> dict:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key != "policy_kwargs":
+            out[key] = _merge(out[key], value, f"{where}{key}.")
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def resolve_config(
+    config_file: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """Defaults, merged with a YAML file, then ``section.key=value`` overrides (YAML values)."""
+    import yaml
+
+    cfg = default_config()
+    if config_file is not None:
+        path = Path(config_file)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except OSError as err:
+            raise ProblemError(f"config file {path}: {err.strerror}") from None
+        except yaml.YAMLError as err:
+            raise ProblemError(f"config file {path}: invalid YAML ({err})") from None
+        if not isinstance(data, dict):
+            raise ProblemError(f"config file {path}: expected a mapping")
+        unknown = set(data) - set(cfg)
+        if unknown:
+            raise ProblemError(f"config file {path}: unknown sections {sorted(unknown)}")
+        cfg = _merge(cfg, data)
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        parts = key.split(".")
+        if not sep or len(parts) < 2 or parts[0] not in cfg:
+            raise ProblemError(f"--set {item!r}: expected SECTION.KEY=VALUE, sections {list(cfg)}")
+        node = cfg
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = yaml.safe_load(value)
+    EnvConfig(**cfg["env"])
+    TrainConfig(**cfg["train"])
+    return cfg
+
+
+def _algo_class(algo: str):
+    import stable_baselines3 as sb3
+
+    return {"sac": sb3.SAC, "td3": sb3.TD3, "ppo": sb3.PPO}[algo]
+
+
+def _algo_kwargs(algo: str, section: dict[str, Any], n_actions: int) -> dict[str, Any]:
+    kwargs = dict(section)
+    if algo == "td3":
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        std = float(kwargs.pop("action_noise_std", 0.1))
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(n_actions), std * np.ones(n_actions))
+    return kwargs
+
+
+# ---------------------------------------------------------------------------- training
+
+
+class FixedTasks(gym.Wrapper):
+    """Resets cycle through a fixed list of problems: the same held-out tasks at every eval."""
+
+    def __init__(self, env: gym.Env, problems: list[Problem]):
+        super().__init__(env)
+        self._problems = problems
+        self._i = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        options.setdefault("problem", self._problems[self._i % len(self._problems)])
+        self._i += 1
+        return self.env.reset(seed=seed, options=options)
+
+
+def _callbacks(total: int, budget_s: float | None, start_steps: int):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Progress(BaseCallback):
+        """tqdm bar (SB3's own bar needs `rich`) and the wall-clock budget."""
+
+        def _on_training_start(self) -> None:
+            from tqdm import tqdm
+
+            self.began = time.monotonic()
+            self.bar = tqdm(total=total, initial=start_steps, unit="step", mininterval=5.0)
+
+        def _on_step(self) -> bool:
+            self.bar.n = self.num_timesteps
+            self.bar.refresh() if self.n_calls % 1000 == 0 else None
+            return budget_s is None or time.monotonic() - self.began < budget_s
+
+        def _on_training_end(self) -> None:
+            self.bar.n = self.num_timesteps
+            self.bar.close()
+
+    return Progress()
+
+
+def _latest_checkpoint(run: Path) -> tuple[Path, Path | None, int] | None:
+    found = []
+    for path in (run / "checkpoints").glob("rl_model_*_steps.zip"):
+        try:
+            found.append((int(path.stem.split("_")[-2]), path))
+        except ValueError:
+            continue
+    if not found:
+        return None
+    steps, path = max(found)
+    buffer = run / "checkpoints" / f"rl_model_replay_buffer_{steps}_steps.pkl"
+    return path, buffer if buffer.exists() else None, steps
+
+
+def train(
+    algo: str,
+    steps: int,
+    out: str | Path,
+    *,
+    distribution: str = "hera-reach",
+    seed: int = 0,
+    config: dict[str, Any] | None = None,
+    resume: bool = False,
+    command: str = "",
+) -> dict[str, Any]:
+    """Train ``algo`` for ``steps`` environment steps into run folder ``out``; returns a summary."""
+    import torch
+    import yaml
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.utils import set_random_seed
+
+    import armtraj.envs  # noqa: F401 - registers the env
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.envs import ENV_ID
+
+    if algo not in ALGOS:
+        raise ProblemError(f"algo: expected one of {ALGOS}, got {algo!r}")
+    if steps < 1:
+        raise ProblemError(f"steps: must be at least 1, got {steps}")
+    cfg = copy.deepcopy(config) if config is not None else resolve_config()
+    env_cfg, train_cfg = EnvConfig(**cfg["env"]), TrainConfig(**cfg["train"])
+    dist = get_distribution(distribution)  # fails early on a bad name
+    run = Path(out)
+    run.mkdir(parents=True, exist_ok=True)
+    resolved = {
+        "algo": algo,
+        "steps": steps,
+        "distribution": distribution,
+        "distribution_spec": dist.to_dict(),
+        "seed": seed,
+        "command": command,
+        "env": asdict(env_cfg),
+        "train": asdict(train_cfg),
+        algo: cfg[algo],
+    }
+    (run / CONFIG_FILE).write_text(yaml.safe_dump(resolved, sort_keys=False))
+
+    torch.set_num_threads(train_cfg.torch_threads)
+    set_random_seed(seed)
+    kwargs = env_cfg.make_kwargs(distribution)
+    max_steps = kwargs.pop("max_episode_steps")
+    venv = make_vec_env(
+        ENV_ID, n_envs=train_cfg.n_envs, seed=seed,
+        env_kwargs={**kwargs, "max_episode_steps": max_steps},
+    )
+    eval_problems = dist.samples(train_cfg.eval_seed, train_cfg.eval_episodes)
+    eval_env = make_vec_env(
+        lambda: FixedTasks(gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs),
+                            eval_problems),
+        n_envs=1, seed=seed + 1,
+    )
+    cls = _algo_class(algo)
+    latest = _latest_checkpoint(run) if resume else None
+    if latest is not None:
+        path, buffer, done = latest
+        model = cls.load(path, env=venv, seed=seed)
+        if buffer is not None and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(buffer)
+    else:
+        done = 0
+        algo_kwargs = _algo_kwargs(algo, cfg[algo], venv.action_space.shape[0])
+        model = cls(env=venv, seed=seed, verbose=0, **algo_kwargs)
+    callbacks = CallbackList([
+        EvalCallback(
+            eval_env, n_eval_episodes=train_cfg.eval_episodes,
+            eval_freq=max(train_cfg.eval_freq // train_cfg.n_envs, 1),
+            best_model_save_path=str(run), log_path=str(run), deterministic=True, verbose=0,
+        ),
+        CheckpointCallback(
+            max(train_cfg.checkpoint_freq // train_cfg.n_envs, 1), str(run / "checkpoints"),
+            save_replay_buffer=algo != "ppo",
+        ),
+        _callbacks(steps, None if train_cfg.max_minutes is None else 60 * train_cfg.max_minutes,
+                   done),
+    ])
+    began = time.perf_counter()
+    model.learn(max(steps - done, 0), callback=callbacks, reset_num_timesteps=latest is None)
+    wall = time.perf_counter() - began
+    model.save(run / FINAL_MODEL)
+    summary = {"algo": algo, "steps_done": int(model.num_timesteps), "wall_s": round(wall, 1),
+               "steps_per_s": round((model.num_timesteps - done) / max(wall, 1e-9), 1)}
+    evals = run / "evaluations.npz"
+    if evals.exists():
+        data = np.load(evals)
+        summary["eval_timesteps"] = data["timesteps"].tolist()
+        summary["eval_mean_reward"] = data["results"].mean(axis=1).round(3).tolist()
+        if "successes" in data and len(data["successes"]):
+            summary["eval_success_rate"] = data["successes"].mean(axis=1).round(3).tolist()
+    (run / "train.json").write_text(json.dumps(summary, indent=2) + "\n")
+    venv.close()
+    eval_env.close()
+    return summary
+
+
+# ---------------------------------------------------------------------------- rollouts
+
+
+@dataclass
+class Policy:
+    """A trained SB3 model with the env settings it was trained with."""
+
+    model: Any  #: the SB3 algorithm object (``predict`` is used)
+    env: EnvConfig  #: env settings of the run
+    source: str = ""  #: where it was loaded from
+
+
+def load_policy(path: str | Path) -> Policy:
+    """Load a run folder (best model if present, else final) or one of its zip files."""
+    import yaml
+
+    path = Path(path)
+    run = path if path.is_dir() else path.parent
+    if run.name == "checkpoints":
+        run = run.parent
+    cfg_path = run / CONFIG_FILE
+    if not cfg_path.exists():
+        raise ProblemError(f"model {path}: no {CONFIG_FILE} in {run} (not an `rl train` run)")
+    cfg = yaml.safe_load(cfg_path.read_text())
+    if path.is_dir():
+        path = run / BEST_MODEL if (run / BEST_MODEL).exists() else run / FINAL_MODEL
+    if not path.exists():
+        raise ProblemError(f"model {path}: file not found")
+    algo = cfg.get("algo")
+    if algo not in ALGOS:
+        raise ProblemError(f"{cfg_path}: algo must be one of {ALGOS}, got {algo!r}")
+    model = _algo_class(algo).load(path, device="cpu")
+    return Policy(model=model, env=EnvConfig(**cfg["env"]), source=str(path))
+
+
+def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> Trajectory:
+    """Run the policy deterministically on one task: the executed torques as a Trajectory.
+
+    ``policy_or_run_dir`` is a :class:`Policy`, a bare SB3 model (default env settings) or a
+    run folder / model zip (loaded on every call: pass a :func:`load_policy` result for many
+    tasks). Status is ``ok`` when the env reported success, else ``failed`` (the message
+    says why); ``solve_time_s`` is the whole rollout's wall time (inference and simulation),
+    ``extra`` has the per-step inference and wall times.
+    """
+    import armtraj.envs  # noqa: F401 - registers the env
+    from armtraj.envs import ENV_ID
+
+    if isinstance(policy_or_run_dir, (str, Path)):
+        policy = load_policy(policy_or_run_dir)
+    elif isinstance(policy_or_run_dir, Policy):
+        policy = policy_or_run_dir
+    else:
+        policy = Policy(model=policy_or_run_dir, env=EnvConfig())
+    kwargs = policy.env.make_kwargs("hera-reach")
+    env = gym.make(ENV_ID, **kwargs)
+    began = time.perf_counter()
+    obs, info = env.reset(seed=0, options={"problem": problem})
+    n = problem.arm.n
+    limit = np.asarray(problem.arm.torque_limit)
+    qs, qds, taus, infer = [info["q"]], [info["qd"]], [], []
+    outcome, terminated, truncated = "running", False, False
+    while not (terminated or truncated):
+        t0 = time.perf_counter()
+        action, _ = policy.model.predict(obs, deterministic=True)
+        infer.append(time.perf_counter() - t0)
+        action = np.clip(np.asarray(action, float).reshape(n), -1.0, 1.0)
+        obs, _, terminated, truncated, info = env.step(action.astype(np.float32))
+        taus.append(action * limit)
+        qs.append(info["q"])
+        qds.append(info["qd"])
+        outcome = info["outcome"]
+    wall = time.perf_counter() - began
+    env.close()
+    steps = len(taus)
+    if outcome == "success":
+        status, message = "ok", f"reached the goal in {steps} steps"
+    elif truncated and outcome == "running":
+        status, message = "failed", f"timeout: goal not reached in {steps} steps"
+    else:
+        status, message = "failed", f"episode ended by {outcome} at step {steps}"
+    return Trajectory(
+        t=np.arange(steps + 1) * policy.env.dt,
+        q=np.asarray(qs),
+        qd=np.asarray(qds),
+        tau=np.asarray(taus),
+        status=status,
+        method="rl",
+        solve_time_s=wall,
+        iterations=steps,
+        extra={
+            "message": message,
+            "outcome": "timeout" if truncated and outcome == "running" else outcome,
+            "policy": policy.source,
+            "inference_time_per_step_s": float(np.median(infer)),
+            "wall_time_per_step_s": wall / max(steps, 1),
+        },
+    )

@@ -1,0 +1,115 @@
+"""`armtraj rl train` and `armtraj rl eval`: stable-baselines3 baselines on `ArmReach-v0`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+from armtraj.cli import EXIT_INFEASIBLE, EXIT_OK, UsageError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    rl = sub.add_parser("rl", help="reinforcement-learning baselines (stable-baselines3)")
+    rl_sub = rl.add_subparsers(dest="rl_command", metavar="RL_COMMAND", required=True)
+
+    p = rl_sub.add_parser("train", help="train an SB3 agent on armtraj/ArmReach-v0")
+    p.add_argument("--algo", required=True, choices=("sac", "td3", "ppo"))
+    p.add_argument("--steps", required=True, type=int, help="environment steps")
+    p.add_argument("--out", required=True, help="run folder to write")
+    p.add_argument("--distribution", default="hera-reach", help="built-in name or file")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", help="YAML merged over the packaged rl.yaml")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one setting (YAML value), e.g. train.max_minutes=25")
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
+    p.set_defaults(handler=_train)
+
+    p = rl_sub.add_parser("eval", help="roll a trained policy out on tasks; writes trajectories")
+    p.add_argument("--model", required=True, help="run folder (or a model zip inside one)")
+    p.add_argument("--problems", required=True,
+                   help="folder of armtraj.problem/1 files, or a distribution name or file")
+    p.add_argument("--n", type=int, default=100, help="tasks drawn from a distribution")
+    p.add_argument("--seed", type=int, default=20_240_601, help="distribution seed of the tasks")
+    p.add_argument("--out", required=True, help="folder for trajectories and summary.json")
+    p.set_defaults(handler=_eval)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from armtraj.envs.baselines import resolve_config, train
+
+    if args.steps < 1:
+        raise UsageError(f"--steps: must be at least 1, got {args.steps}")
+    config = resolve_config(args.config, args.set)
+    command = shlex.join(["armtraj", *sys.argv[1:]])
+    summary = train(args.algo, args.steps, args.out, distribution=args.distribution,
+                    seed=args.seed, config=config, resume=args.resume, command=command)
+    print(json.dumps(summary))
+    return EXIT_OK
+
+
+def _load_tasks(spec: str, n: int, seed: int) -> list[tuple[str, object]]:
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.problem import Problem
+
+    path = Path(spec)
+    if path.is_dir():
+        files = sorted(path.glob("*.json"))
+        if not files:
+            raise UsageError(f"--problems: no *.json problem files in {path}")
+        return [(f.stem, Problem.load(f)) for f in files]
+    if n < 1:
+        raise UsageError(f"--n: must be at least 1, got {n}")
+    dist = get_distribution(spec)
+    return [(f"task_{i:04d}", dist.sample(seed, i)) for i in range(n)]
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from armtraj.cli import write_json
+    from armtraj.envs.baselines import load_policy, rollout
+    from armtraj.verify import verify
+
+    policy = load_policy(args.model)
+    tasks = _load_tasks(args.problems, args.n, args.seed)
+    out = Path(args.out)
+    rows = []
+    for name, problem in tqdm(tasks, unit="task", mininterval=5.0):
+        traj = rollout(policy, problem)
+        report = verify(problem, traj)
+        traj.extra["verify"] = report.to_dict()
+        traj.save(out / f"{name}.json")
+        if not Path(args.problems).is_dir():  # drawn here: write them beside their rollouts
+            (out / "problems").mkdir(parents=True, exist_ok=True)
+            problem.save(out / "problems" / f"{name}.json")
+        rows.append({
+            "task": name,
+            "status": traj.status,
+            "outcome": traj.extra["outcome"],
+            "feasible": report.feasible,
+            "t_f": traj.t_f,
+            "inference_time_per_step_s": traj.extra["inference_time_per_step_s"],
+            "reason": report.reason,
+        })
+    feasible = [r for r in rows if r["feasible"]]
+    summary = {
+        "model": policy.source,
+        "problems": args.problems,
+        "n": len(rows),
+        "env_success_rate": float(np.mean([r["status"] == "ok" for r in rows])),
+        "verified_feasible_rate": len(feasible) / len(rows),
+        "env_verifier_disagreements": sum((r["status"] == "ok") != r["feasible"] for r in rows),
+        "median_t_f_feasible": float(np.median([r["t_f"] for r in feasible])) if feasible else None,
+        "median_inference_time_per_step_s": float(
+            np.median([r["inference_time_per_step_s"] for r in rows])),
+        "outcomes": {k: sum(r["outcome"] == k for r in rows) for k in
+                     sorted({r["outcome"] for r in rows})},
+        "tasks": rows,
+    }
+    write_json(out / "summary.json", summary)
+    print(json.dumps({k: v for k, v in summary.items() if k != "tasks"}))
+    return EXIT_OK if feasible else EXIT_INFEASIBLE
