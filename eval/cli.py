@@ -63,7 +63,7 @@ def _eval(args: argparse.Namespace) -> int:
     import os
     from pathlib import Path
 
-    from armtraj.eval.methods import MethodOptions, parse_methods
+    from armtraj.eval.methods import MethodOptions, check_available, parse_methods
 
     out = Path(args.out)
     if args.report_only:
@@ -110,12 +110,12 @@ def _eval(args: argparse.Namespace) -> int:
         if sys.argv[1:2] == ["eval"]
         else shlex.join(["armtraj", "eval", *_argv_of(args)]),
     )
-    try:
-        outcome = run_eval(config)
-    except ValueError as err:
-        if type(err) is ValueError:  # method availability and config checks
+    for spec in methods:  # before anything runs: a missing model is bad input, not a crash
+        try:
+            check_available(spec, config.options)
+        except ValueError as err:
             raise UsageError(str(err)) from None
-        raise
+    outcome = run_eval(config)
     print(summary_markdown(outcome["summary"]))
     print(f"report: {out / 'report.html'}", file=sys.stderr)
     crashes = sum(r.get("error") is not None for r in outcome["rows"])

@@ -1,0 +1,296 @@
+"""`armtraj eval` as a user runs it: subprocess into tmp_path, real files out."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from armtraj.datagen.distributions import get_distribution
+
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
+from armtraj.verify import verify
+
+#: Methods of the CI-sized evaluation (add planner modes here once they exist: one line).
+METHODS = "exact,exact-multistart"
+#: Tasks of seed 0 of hera-reach that share one structure (one circle), so one OCP build each.
+TASK_INDICES = (0, 5, 9)
+
+#: A method for the robustness tests: no plan on most tasks, an exception on one, a dead
+#: process on another, chosen by goal (the runner passes only the problem).
+CUSTOM_METHODS = textwrap.dedent(
+    """
+    import json, os, time
+    from armtraj.trajectory import Trajectory
+
+    def _goal(problem):
+        return [round(v, 9) for v in problem.goal]
+
+    def make_faulty(options):
+        faults = json.loads(os.environ["EVAL_FAULTS"])
+        def run(problem):
+            if _goal(problem) == faults.get("raise"):
+                raise RuntimeError("deliberate failure")
+            if _goal(problem) == faults.get("exit"):
+                os._exit(7)
+            return Trajectory.failure(problem.arm.n, "failed", "faulty", "no plan")
+        return run
+
+    def make_slow(options):
+        def run(problem):
+            time.sleep(0.4)
+            return Trajectory.failure(problem.arm.n, "failed", "slow", "no plan")
+        return run
+    """
+)
+
+
+#: What the `armtraj` console script runs.
+ARMTRAJ = [sys.executable, "-c", "import sys; from armtraj.cli import main; sys.exit(main())"]
+
+
+def armtraj(*args: str, env: dict | None = None, cwd: Path | None = None):
+    return subprocess.run(
+        [*ARMTRAJ, *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=600,
+    )
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory) -> tuple[Path, list[str]]:
+    """One CI-sized evaluation, shared by the checks below."""
+    root = tmp_path_factory.mktemp("eval")
+    problems = root / "tasks"
+    problems.mkdir()
+    dist = get_distribution("hera-reach")
+    for i in TASK_INDICES:
+        dist.sample(0, i).save(problems / f"task{i}.json")
+    out = root / "out"
+    args = ["eval", "--problems", str(problems), "--methods", METHODS, "--starts", "2",
+            "--no-paper-cases", "--out", str(out)]  # fmt: skip
+    proc = armtraj(*args)
+    assert proc.returncode == 0, proc.stderr
+    return out, args
+
+
+def test_writes_results_trajectories_problems_and_reports(evaluated):
+    out, _ = evaluated
+    rows = read_jsonl(out / "results.jsonl")
+    methods = METHODS.split(",")
+    tasks = [f"task{i}" for i in TASK_INDICES]
+    assert sorted((r["method"], r["task"]) for r in rows) == sorted(
+        (m, t) for m in methods for t in tasks
+    )
+    for r in rows:
+        for key in ("task", "method", "status", "feasible", "t_f", "gap", "wall_time_s"):
+            assert key in r
+        assert r["wall_time_s"] > 0
+        assert (out / "trajectories" / r["method"] / f"{r['task']}.json").is_file()
+    for t in tasks:
+        assert Problem.load(out / "problems" / f"{t}.json").circles
+    # The exact solver solves these tasks: the report must show it, not just exist.
+    assert all(r["feasible"] for r in rows if r["method"] == "exact-multistart")
+    md = (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
+    for section in ("Summary", "Plots", "Table 2", "Provenance"):
+        assert section in md and section in html
+    images = re.findall(r'<img [^>]*src="([^"]+)"', html)
+    assert len(images) >= 5 and all(s.startswith("data:image/png;base64,") for s in images)
+    assert "casadi" in md and "--starts 2" in md  # versions and the command
+
+
+def _recompute(rows: list[dict], method: str) -> dict:
+    """The summary's definitions, applied independently to results.jsonl."""
+    mine = [r for r in rows if r["method"] == method]
+    exact = np.median([r["wall_time_s"] for r in rows if r["method"] == "exact"])
+    wall = np.array([r["wall_time_s"] for r in mine])
+    gaps = np.array([r["gap"] for r in mine if r["feasible"]])
+    return {
+        "tasks": len(mine),
+        "feasible_pct": 100 * np.mean([r["feasible"] for r in mine]),
+        "wall_median_s": float(np.median(wall)),
+        "wall_p95_s": float(np.percentile(wall, 95)),
+        "speedup": float(exact / np.median(wall)),
+        "gap_median": float(np.median(gaps)),
+        "gap_p95": float(np.percentile(gaps, 95)),
+    }
+
+
+def test_summary_numbers_equal_results(evaluated):
+    out, _ = evaluated
+    rows = read_jsonl(out / "results.jsonl")
+    summary = json.loads((out / "summary.json").read_text())
+    by_method = {s["method"]: s for s in summary["methods"]}
+    md = (out / "report.md").read_text()
+    table = md.split("## Summary", 1)[1].split("\n\n", 2)[1].splitlines()
+    header = [c.strip() for c in table[0].strip("|").split("|")]
+    cells = {
+        line.strip("|").split("|")[0].strip(): [c.strip() for c in line.strip("|").split("|")]
+        for line in table[2:]
+    }
+    columns = {
+        "tasks": ("tasks", 1),
+        "feasible_pct": ("feasible %", 1),
+        "wall_median_s": ("median wall (ms)", 1e3),
+        "wall_p95_s": ("p95 wall (ms)", 1e3),
+        "speedup": ("speed-up vs exact", 1),
+        "gap_median": ("median gap (%)", 100),
+        "gap_p95": ("p95 gap (%)", 100),
+    }
+    assert set(by_method) == set(METHODS.split(","))
+    for method in by_method:
+        expect = _recompute(rows, method)
+        for key, value in expect.items():
+            assert math.isclose(by_method[method][key], value, rel_tol=1e-9, abs_tol=1e-12), key
+            name, scale = columns[key]
+            shown = float(cells[method][header.index(name)].rstrip("x"))
+            # The table rounds to 4 significant digits or 0.001 (gaps in %), never more.
+            assert math.isclose(shown, value * scale, rel_tol=1e-3, abs_tol=6e-4), (method, key)
+    assert summary["markdown"] in md
+
+
+def test_feasible_and_gap_agree_with_the_verifier(evaluated):
+    out, _ = evaluated
+    rows = read_jsonl(out / "results.jsonl")
+    best: dict[str, float] = {}
+    for r in rows:
+        problem = Problem.load(out / "problems" / f"{r['task']}.json")
+        traj = Trajectory.load(out / "trajectories" / r["method"] / f"{r['task']}.json")
+        assert verify(problem, traj).feasible == r["feasible"], r["key"]
+        if r["feasible"]:
+            assert r["t_f"] == pytest.approx(traj.t_f, rel=1e-12)
+            best[r["task"]] = min(best.get(r["task"], math.inf), traj.t_f)
+    for r in rows:
+        if r["feasible"]:
+            assert r["gap"] == pytest.approx(r["t_f"] / best[r["task"]] - 1, abs=1e-12)
+        else:
+            assert r["gap"] is None
+
+
+def test_rerun_redoes_no_pair(evaluated):
+    out, args = evaluated
+    before = (out / "results.jsonl").read_text()
+    runs = len(read_jsonl(out / "runs.jsonl"))
+    proc = armtraj(*args)
+    assert proc.returncode == 0, proc.stderr
+    assert "tasks to run" not in proc.stderr
+    assert (out / "results.jsonl").read_text() == before
+    assert len(read_jsonl(out / "runs.jsonl")) == runs  # no worker started
+    proc = armtraj("eval", "--report-only", "--out", str(out))
+    assert proc.returncode == 0 and proc.stdout.startswith("| method |")
+
+
+def _faulty_env(tmp_path: Path, faults: dict) -> dict:
+    (tmp_path / "custom_methods.py").write_text(CUSTOM_METHODS)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(tmp_path), env.get("PYTHONPATH", "")])
+    env["EVAL_FAULTS"] = json.dumps(faults)
+    return env
+
+
+def test_a_crashing_method_records_the_failure_and_goes_on(tmp_path):
+    dist = get_distribution("hera-reach")
+    goal = [[round(v, 9) for v in dist.sample(3, i).goal] for i in range(4)]
+    env = _faulty_env(tmp_path, {"raise": goal[1], "exit": goal[2]})
+    out = tmp_path / "out"
+    proc = armtraj("eval", "--distribution", "hera-reach", "--n", "4", "--seed", "3",
+                   "--methods", "faulty=custom_methods:make_faulty", "--no-paper-cases",
+                   "--out", str(out), env=env)  # fmt: skip
+    assert proc.returncode == 1, proc.stderr  # crashes are results, and flagged
+    assert "Traceback" not in proc.stderr
+    rows = {r["task"]: r for r in read_jsonl(out / "results.jsonl")}
+    assert len(rows) == 4
+    errors = {t: r["error"] for t, r in rows.items()}
+    assert "RuntimeError: deliberate failure" in errors["hera-reach-s3-00001"]
+    assert "worker process died (exit code 7)" in errors["hera-reach-s3-00002"]
+    assert errors["hera-reach-s3-00000"] is None and errors["hera-reach-s3-00003"] is None
+    assert not any(r["feasible"] for r in rows.values())
+    for t in rows:
+        assert (out / "trajectories" / "faulty" / f"{t}.json").is_file()
+    summary = json.loads((out / "summary.json").read_text())["methods"][0]
+    assert summary["crashes"] == 2 and summary["feasible_pct"] == 0
+
+
+def test_an_interrupted_eval_resumes_without_redoing_pairs(tmp_path):
+    env = _faulty_env(tmp_path, {})
+    out = tmp_path / "out"
+    args = [*ARMTRAJ, "eval", "--distribution", "hera-reach",
+            "--n", "6", "--seed", "1", "--methods", "slow=custom_methods:make_slow",
+            "--no-paper-cases", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(args, env=env, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    results = out / "results.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if results.exists() and len(results.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the whole eval, worker included, mid-run
+    proc.wait()
+    first = {r["key"]: r for r in read_jsonl(results)}
+    assert 2 <= len(first) < 6
+    done = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = read_jsonl(results)
+    assert len(rows) == 6 and len({r["key"] for r in rows}) == 6
+    for r in rows:
+        if r["key"] in first:  # finished before the kill: kept, not rerun
+            assert r["wall_time_s"] == first[r["key"]]["wall_time_s"]
+    last_run = read_jsonl(out / "runs.jsonl")[-1]
+    assert last_run["tasks"] == 6 - len(first)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--methods", "exact,nonsense"], "unknown method 'nonsense'"),
+        (["--methods", "rl"], "needs --rl-model"),
+        (["--methods", "exact", "--starts", "0"], "--starts"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
+    proc = armtraj("eval", "--distribution", "hera-reach", "--n", "2", "--seed", "0", *args,
+                   "--out", str(tmp_path / "out"))  # fmt: skip
+    assert proc.returncode == 2
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_bad_problem_file_names_the_file(tmp_path):
+    (tmp_path / "tasks").mkdir()
+    (tmp_path / "tasks" / "broken.json").write_text('{"schema": "armtraj.problem/1"}')
+    proc = armtraj("eval", "--problems", str(tmp_path / "tasks"), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "broken.json" in proc.stderr and "arm: missing" in proc.stderr
+    proc = armtraj("eval", "--distribution", "hera-reach", "--n", "2", "--out", str(tmp_path))
+    assert proc.returncode == 2 and "--seed" in proc.stderr
+
+
+def test_paper_table_lists_paper_values_and_missing_scenarios(evaluated):
+    from armtraj.eval.runner import scenario_path
+
+    out, _ = evaluated
+    md = (out / "report.md").read_text()
+    section = md.split("The paper's Table 2 beside ours", 1)[1].split("\n## ", 1)[0]
+    for value in ("0.2282", "55.7482", "0.3562", "63.5554", "0.3275", "36.4543", "0.3144",
+                  "106.3900"):  # fmt: skip
+        assert value in section
+    for k in range(1, 5):
+        assert (f"case{k}.problem.json" in section) != scenario_path(k).exists()
