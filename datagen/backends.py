@@ -9,6 +9,7 @@ cancelled. A worker that dies is replaced and its task retried.
 from __future__ import annotations
 
 import collections
+import contextlib
 import os
 import sys
 import time
@@ -26,6 +27,21 @@ MAX_ATTEMPTS = 3
 MaySubmit = Callable[[int], bool]
 
 
+@contextlib.contextmanager
+def _environ(values: dict[str, str]) -> Iterator[None]:
+    """Set environment variables for processes started inside the block, then restore them."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def time_limit_message(job: JobConfig) -> str:
     """The same words on every backend, so a timed-out task hashes alike."""
     return f"time limit: task stopped after {job.guard_s:g} s"
@@ -37,15 +53,17 @@ def died_message() -> str:
 
 def _worker_main(conn: Any, job_dict: dict) -> None:
     """Local worker process: builds its solver once, then solves indices until told to stop."""
-    os.environ.update(THREAD_ENV)  # before numpy / CasADi load in this fresh process
     from armtraj.datagen.records import JobConfig, TaskSolver
 
     solver = TaskSolver(JobConfig.from_dict(job_dict))
     while True:
-        index = conn.recv()
-        if index is None:
-            return
-        conn.send(solver.record(index))
+        try:
+            index = conn.recv()
+            if index is None:
+                return
+            conn.send(solver.record(index))
+        except (EOFError, BrokenPipeError, ConnectionResetError):
+            return  # the job was stopped (even with kill -9): nothing left to report to
 
 
 class _Slot:
@@ -55,7 +73,8 @@ class _Slot:
         parent, child = ctx.Pipe()
         self.conn = parent
         self.proc = ctx.Process(target=_worker_main, args=(child, job.to_dict()), daemon=True)
-        self.proc.start()
+        with _environ(THREAD_ENV):  # a spawned child reads them as it loads numpy and CasADi
+            self.proc.start()
         child.close()
         self.index: int | None = None
         self.since = 0.0
@@ -123,10 +142,8 @@ def run_local(
     finally:
         for slot in slots:
             if slot.proc.is_alive() and slot.index is None:
-                try:
+                with contextlib.suppress(OSError):
                     slot.conn.send(None)
-                except OSError:
-                    pass
         for slot in slots:
             slot.proc.join(timeout=2)
             if slot.proc.is_alive():
@@ -135,7 +152,6 @@ def run_local(
 
 def _ray_record(job_dict: dict, index: int) -> dict:
     """Ray task: the solver is cached per worker process, so its OCP is built once."""
-    os.environ.update(THREAD_ENV)
     from armtraj.datagen.records import JobConfig, TaskSolver
 
     key = ("armtraj.datagen", repr(sorted(job_dict.items())))
@@ -158,9 +174,7 @@ def run_ray(
     except ModuleNotFoundError:
         from armtraj.cli import UsageError
 
-        raise UsageError(
-            "--backend ray needs Ray: pip install 'armtraj[cluster]'"
-        ) from None
+        raise UsageError("--backend ray needs Ray: pip install 'armtraj[cluster]'") from None
 
     env = dict(THREAD_ENV)
     if os.environ.get(FAULT_ENV):

@@ -16,8 +16,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Solve tasks 0..N-1 of a distribution into a chunked zarr store. Rerun the "
         "same command to resume or repair; a directory made with other settings is refused.",
     )
-    p.add_argument("--distribution", default="hera-reach",
-                   help="built-in name (hera-reach, hera-anystart) or a YAML/JSON file")
+    p.add_argument(
+        "--distribution",
+        default="hera-reach",
+        help="built-in name (hera-reach, hera-anystart) or a YAML/JSON file",
+    )
     p.add_argument("--n", type=int, required=True, help="number of tasks")
     p.add_argument("--seed", type=int, required=True, help="task seed")
     p.add_argument("--out", required=True, help="dataset directory")
@@ -25,9 +28,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--starts", type=int, default=1, help="multi-start count (default 1)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
-    p.add_argument("--time-limit", type=float, default=60.0,
-                   help="solver CPU seconds per start; the worker is stopped at starts x this "
-                   "+ 30 s (default 60)")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=60.0,
+        help="solver CPU seconds per start; the worker is stopped at starts x this "
+        "+ 30 s (default 60)",
+    )
     p.add_argument("--shard-size", type=int, default=64, help="records per shard (default 64)")
     p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="auto")
     p.set_defaults(handler=_datagen)
@@ -56,8 +63,9 @@ def _datagen(args: argparse.Namespace) -> int:
 
     dist = get_distribution(args.distribution)
     try:
-        job = JobConfig.create(dist.to_dict(), args.seed, args.n, args.starts, args.time_limit,
-                               args.shard_size)
+        job = JobConfig.create(
+            dist.to_dict(), args.seed, args.n, args.starts, args.time_limit, args.shard_size
+        )
         options = RunOptions(args.workers, args.backend, args.address, args.progress)
     except ValueError as err:
         raise UsageError(str(err)) from None
@@ -70,8 +78,17 @@ def _datagen(args: argparse.Namespace) -> int:
 
 
 def _short(result: dict) -> dict:
-    keys = ("path", "n", "records", "complete", "counts", "verified_feasible", "t_f", "digest",
-            "problems")
+    keys = (
+        "path",
+        "n",
+        "records",
+        "complete",
+        "counts",
+        "verified_feasible",
+        "t_f",
+        "digest",
+        "problems",
+    )
     return {k: result[k] for k in keys}
 
 
@@ -91,14 +108,21 @@ def _info(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2))
         return EXIT_OK
     dist = result["config"]["distribution"].get("name", "?")
-    print(f"dataset {result['path']}: {result['records']}/{result['n']} records "
-          f"({dist}, seed {result['config']['seed']}, starts {result['config']['starts']})")
-    print("  status: " + ", ".join(f"{k} {v}" for k, v in result["counts"].items())
-          + f"; verified feasible {result['verified_feasible']}")
+    print(
+        f"dataset {result['path']}: {result['records']}/{result['n']} records "
+        f"({dist}, seed {result['config']['seed']}, starts {result['config']['starts']})"
+    )
+    print(
+        "  status: "
+        + ", ".join(f"{k} {v}" for k, v in result["counts"].items())
+        + f"; verified feasible {result['verified_feasible']}"
+    )
     if result["t_f"]:
         s = result["t_f"]
-        print(f"  t_f (s): min {s['min']:.4f}, median {s['median']:.4f}, "
-              f"mean {s['mean']:.4f}, max {s['max']:.4f}")
+        print(
+            f"  t_f (s): min {s['min']:.4f}, median {s['median']:.4f}, "
+            f"mean {s['mean']:.4f}, max {s['max']:.4f}"
+        )
     print(f"  digest: {result['digest'] or '(incomplete) ' + result['partial_digest']}")
     for name, what in result["problems"].items():
         print(f"  {name}: {what}")
@@ -117,8 +141,11 @@ def _check(args: argparse.Namespace) -> int:
     for name in report["stale"]:
         print(f"{args.dir}: {name}: stale temporary (removed by the next datagen run)")
     if report["problems"]:
-        print(f"{args.dir}: {len(report['problems'])} of {report['expected']} shards bad; "
-              "rerun the datagen command to repair", file=sys.stderr)
+        print(
+            f"{args.dir}: {len(report['problems'])} of {report['expected']} shards bad; "
+            "rerun the datagen command to repair",
+            file=sys.stderr,
+        )
         return EXIT_INFEASIBLE
     print(f"{args.dir}: all {report['expected']} shards ok")
     return EXIT_OK

@@ -23,20 +23,41 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
-
 from armtraj.datagen import store
 from armtraj.datagen.records import STATUS_CODES, JobConfig
+from torch.utils.data import Dataset
 
 SPLITS = ("train", "val", "test")
 #: Fields of every item and of ``load_arrays``; circles are NaN-padded to the distribution's
 #: maximum count, ``circle_mask`` marks the real ones.
 FIELDS = (
-    "index", "start", "goal", "circles", "circle_mask", "t_f", "t", "q", "qd", "tau",
-    "status", "feasible",
+    "index",
+    "start",
+    "goal",
+    "circles",
+    "circle_mask",
+    "t_f",
+    "t",
+    "q",
+    "qd",
+    "tau",
+    "status",
+    "feasible",
 )
-_STORED = ("index", "start", "goal", "circles", "n_circles", "t_f", "t", "q", "qd", "tau",
-           "status", "feasible")
+_STORED = (
+    "index",
+    "start",
+    "goal",
+    "circles",
+    "n_circles",
+    "t_f",
+    "t",
+    "q",
+    "qd",
+    "tau",
+    "status",
+    "feasible",
+)
 
 
 @dataclass(frozen=True)
@@ -48,7 +69,7 @@ class SplitConfig:
     salt: str = "armtraj-split/1"  #: changes the assignment as a whole when changed
 
     def __post_init__(self) -> None:
-        if not (0 <= self.train and 0 <= self.val and self.train + self.val <= 1):
+        if not (self.train >= 0 and self.val >= 0 and self.train + self.val <= 1):
             raise ValueError(f"SplitConfig: need 0 <= train, val and train + val <= 1, got {self}")
 
 
@@ -208,15 +229,20 @@ def load_arrays(
                 cols[name].append(arrays[name][idx])
     n, c, big_n = job.n_joints, job.max_circles, job.intervals
     empty = {
-        "index": np.zeros(0, np.int64), "start": np.zeros((0, n)), "goal": np.zeros((0, n)),
-        "circles": np.zeros((0, c, 3)), "circle_mask": np.zeros((0, c), bool),
-        "t_f": np.zeros(0), "t": np.zeros((0, big_n + 1)), "q": np.zeros((0, big_n + 1, n)),
-        "qd": np.zeros((0, big_n + 1, n)), "tau": np.zeros((0, big_n, n)),
-        "status": np.zeros(0, np.int8), "feasible": np.zeros(0, bool),
+        "index": np.zeros(0, np.int64),
+        "start": np.zeros((0, n)),
+        "goal": np.zeros((0, n)),
+        "circles": np.zeros((0, c, 3)),
+        "circle_mask": np.zeros((0, c), bool),
+        "t_f": np.zeros(0),
+        "t": np.zeros((0, big_n + 1)),
+        "q": np.zeros((0, big_n + 1, n)),
+        "qd": np.zeros((0, big_n + 1, n)),
+        "tau": np.zeros((0, big_n, n)),
+        "status": np.zeros(0, np.int8),
+        "feasible": np.zeros(0, bool),
     }
-    return {
-        name: np.concatenate(parts) if parts else empty[name] for name, parts in cols.items()
-    }
+    return {name: np.concatenate(parts) if parts else empty[name] for name, parts in cols.items()}
 
 
 def load_record(root: str | Path, index: int) -> tuple[Any, Any, dict[str, Any]]:
@@ -236,7 +262,14 @@ def load_record(root: str | Path, index: int) -> tuple[Any, Any, dict[str, Any]]
     problem = Problem.from_dict(info["task"]) if info["task"] else None
     traj = None
     if bool(data["has_traj"][row]):
-        traj = Trajectory(data["t"][row], data["q"][row], data["qd"][row], data["tau"][row],
-                          status=info["status"], method="exact",
-                          iterations=info["iterations"], extra={"message": info["message"]})
+        traj = Trajectory(
+            data["t"][row],
+            data["q"][row],
+            data["qd"][row],
+            data["tau"][row],
+            status=info["status"],
+            method="exact",
+            iterations=info["iterations"],
+            extra={"message": info["message"]},
+        )
     return problem, traj, info

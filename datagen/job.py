@@ -187,9 +187,7 @@ def summary(root: str | Path) -> dict[str, Any]:
         if what:
             problems[name] = what
             continue
-        data = store.read_shard(
-            root, shard, ("hash", "status", "feasible", "t_f", "wall_time_s")
-        )
+        data = store.read_shard(root, shard, ("hash", "status", "feasible", "t_f", "wall_time_s"))
         hashes.extend(str(h) for h in data["hash"])
         statuses.append(data["status"])
         feasible.append(data["feasible"])

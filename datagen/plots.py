@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from armtraj.datagen import store
 from armtraj.datagen.dataset import load_arrays, load_record
 
@@ -36,8 +35,13 @@ def plot_dataset(root: str | Path, out: str | Path, *, examples: int = 4) -> Pat
     for code, name in store.STATUS_NAMES.items():
         sel = status == code
         if sel.any():
-            ax.scatter(data["goal"][sel, 0], data["goal"][sel, 1], s=6, c=_COLORS[code],
-                       label=f"{name} ({int(sel.sum())})")
+            ax.scatter(
+                data["goal"][sel, 0],
+                data["goal"][sel, 1],
+                s=6,
+                c=_COLORS[code],
+                label=f"{name} ({int(sel.sum())})",
+            )
     ax.set(xlabel="goal q1 (rad)", ylabel="goal q2 (rad)", title="goals by status")
     ax.legend(fontsize=7)
 

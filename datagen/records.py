@@ -48,7 +48,7 @@ class JobConfig:
         if self.starts < 1:
             raise ValueError(f"starts: must be at least 1, got {self.starts}")
         if not (math.isfinite(self.time_limit) and self.time_limit > 0):
-            raise ValueError(f"time_limit: must be a positive number of seconds, got {self.time_limit}")
+            raise ValueError(f"time_limit: must be positive seconds, got {self.time_limit}")
         if self.shard_size < 1:
             raise ValueError(f"shard_size: must be at least 1, got {self.shard_size}")
 
@@ -66,8 +66,9 @@ class JobConfig:
         from armtraj.ocp import OCPConfig
 
         ocp = asdict(OCPConfig(max_cpu_time=float(time_limit)))
-        return cls(distribution, int(seed), int(n), int(starts), float(time_limit),
-                   int(shard_size), ocp)
+        return cls(
+            distribution, int(seed), int(n), int(starts), float(time_limit), int(shard_size), ocp
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps(asdict(self)))
@@ -107,6 +108,7 @@ class TaskSolver:
 
     def __init__(self, job: JobConfig):
         from armtraj.datagen.distributions import TaskDistribution
+
         from armtraj.ocp import OCPConfig
 
         self.job = job
@@ -151,6 +153,7 @@ class TaskSolver:
 def failed_record(job: JobConfig, index: int, message: str, wall_time_s: float) -> dict[str, Any]:
     """A ``failed`` record for a task that produced no result (time limit, dead worker)."""
     from armtraj.datagen.distributions import TaskDistribution
+
     from armtraj.problem import ProblemError
 
     try:

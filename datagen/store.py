@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from armtraj.datagen.records import (
     STATUS_CODES,
     JobConfig,
@@ -211,7 +210,8 @@ def _stack(job: JobConfig, records: list[dict]) -> dict[str, np.ndarray]:
                 out["circles"][i, :k] = task["circles"]
         if r["t"] is not None:
             if len(r["t"]) != big_n + 1:
-                raise ValueError(f"record {r['index']}: {len(r['t']) - 1} intervals, expected {big_n}")
+                got = len(r["t"]) - 1
+                raise ValueError(f"record {r['index']}: {got} intervals, expected {big_n}")
             out["has_traj"][i] = True
             for name in ("t", "q", "qd", "tau"):
                 out[name][i] = r[name]

@@ -1,0 +1,219 @@
+"""Dataset generation as a user runs it: `armtraj datagen` and `armtraj dataset` in subprocesses.
+
+Sizes are tiny (4 tasks, one per shard) and the distribution has one circle per task, so every
+worker builds a single OCP. One reference run is shared by the module; every other run must
+reproduce its digest: resumed after kill -9, repaired after corruption, on Ray.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CLI = [sys.executable, "-c", "import sys; from armtraj.cli import main; sys.exit(main())"]
+N, SHARD = 4, 1
+
+
+def armtraj(
+    *args: str, env: dict | None = None, timeout: float = 240
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*CLI, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
+
+
+def datagen_args(dist: Path, out: Path, *extra: str) -> list[str]:
+    return [
+        "datagen",
+        "--distribution",
+        str(dist),
+        "--n",
+        str(N),
+        "--seed",
+        "5",
+        "--out",
+        str(out),
+        "--shard-size",
+        str(SHARD),
+        "--time-limit",
+        "20",
+        "--progress",
+        "log",
+        *extra,
+    ]
+
+
+def info(path: Path) -> dict:
+    """`dataset info --json` without a subprocess (the CLI itself is run in the reference)."""
+    from armtraj.datagen import summary
+
+    return summary(path)
+
+
+@pytest.fixture(scope="module")
+def dist(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("dist") / "tiny.yaml"
+    path.write_text("name: tiny\ncircle_count: [1, 1]\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(dist, tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("ref") / "ds"
+    proc = armtraj(*datagen_args(dist, out, "--workers", "2"))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("committed") == N // SHARD  # a log line per shard off a TTY
+    cli = armtraj("dataset", "info", str(out), "--json")
+    assert cli.returncode == 0, cli.stderr
+    summary = json.loads(cli.stdout)
+    assert summary == json.loads(json.dumps(info(out)))
+    return out, summary
+
+
+def test_reference_records_and_reading(reference):
+    out, summary = reference
+    assert summary["complete"] and summary["records"] == N
+    assert sum(summary["counts"].values()) == N  # nothing dropped: every task is a record
+    assert summary["digest"] and len(summary["digest"]) == 64
+    assert summary["config"]["distribution"]["name"] == "tiny"
+    assert {"armtraj", "casadi"} <= set(summary["versions"])
+
+    from armtraj.datagen import TrajectoryDataset, load_arrays, load_record, split_of
+
+    everything = load_arrays(out, None, solved_only=False)
+    assert everything["index"].tolist() == list(range(N))
+    assert everything["circle_mask"].sum(axis=1).tolist() == [1] * N
+    solved = load_arrays(out, None)
+    assert len(solved["index"]) == summary["verified_feasible"] > 0
+    assert np.all(solved["status"] == 0) and np.all(solved["feasible"])
+    assert solved["q"].shape == (len(solved["index"]), 51, 2)
+    assert np.allclose(solved["t"][:, -1], solved["t_f"])
+    # the splits partition the records, by index alone
+    parts = [
+        load_arrays(out, s, solved_only=False)["index"].tolist() for s in ("train", "val", "test")
+    ]
+    assert sorted(sum(parts, [])) == list(range(N))
+    for name, part in zip(("train", "val", "test"), parts, strict=True):
+        assert all(split_of(i) == name for i in part)
+    ds = TrajectoryDataset(out, split=None)
+    item = ds[0]
+    assert int(item["index"]) == int(solved["index"][0])
+    assert np.array_equal(item["tau"].numpy(), solved["tau"][0])
+    # a stored record rebuilds its problem, and its trajectory passes the verifier again
+    from armtraj.verify import verify
+
+    problem, traj, rec = load_record(out, int(solved["index"][0]))
+    assert rec["verify"]["feasible"] and verify(problem, traj).feasible
+
+
+def test_resume_after_kill_9_is_identical(dist, reference, tmp_path):
+    out = tmp_path / "ds"
+    args = [*CLI, *datagen_args(dist, out, "--workers", "1")]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = out / "shards" / "s00000"
+    deadline = time.monotonic() + 180
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the job ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)  # the driver dies mid-run, shards half done
+    proc.wait()
+    assert info(out)["complete"] is False
+    resumed = armtraj(*datagen_args(dist, out, "--workers", "1"))
+    assert resumed.returncode == 0, resumed.stderr
+    # only the missing shards were solved again
+    assert "s00000 committed" not in resumed.stderr
+    assert info(out)["digest"] == reference[1]["digest"]
+
+
+def test_check_names_damaged_shards_and_rerun_repairs(dist, reference, tmp_path):
+    out = tmp_path / "ds"
+    shutil.copytree(reference[0], out)
+    chunk = out / "shards" / "s00001" / "q" / "c" / "0" / "0" / "0"
+    chunk.write_bytes(chunk.read_bytes()[:10])  # truncated
+    tau = out / "shards" / "s00000" / "tau" / "c" / "0" / "0" / "0"
+    data = bytearray(tau.read_bytes())
+    data[-5] ^= 0xFF  # one flipped byte: decodes or not, the hash catches it
+    tau.write_bytes(bytes(data))
+    shutil.rmtree(out / "shards" / "s00002")  # missing
+    proc = armtraj("dataset", "check", str(out))
+    assert proc.returncode == 1
+    lines = proc.stdout.splitlines()
+    assert any("s00000" in line and "corrupt" in line for line in lines), proc.stdout
+    assert any("s00001" in line and ("truncated" in line or "corrupt" in line) for line in lines)
+    assert any("s00002" in line and "missing" in line for line in lines)
+    assert info(out)["digest"] is None
+    assert "s00003" not in proc.stdout  # the whole shard is not blamed
+    # the rerun repairs; a worker that crashes once on a task is replaced and the task retried
+    marker = tmp_path / "crashed"
+    fault = {"ARMTRAJ_DATAGEN_FAULT": f"crash-once:1:{marker}"}
+    rerun = armtraj(*datagen_args(dist, out, "--workers", "1"), env=fault)
+    assert rerun.returncode == 0, rerun.stderr
+    assert marker.exists()
+    assert "s00003 committed" not in rerun.stderr  # only the damaged shards are solved again
+    assert armtraj("dataset", "check", str(out)).returncode == 0
+    assert info(out)["digest"] == reference[1]["digest"]
+
+
+def test_other_config_is_refused(dist, reference):
+    proc = armtraj(*[a if a != "5" else "6" for a in datagen_args(dist, reference[0])])
+    assert proc.returncode == 2
+    assert "different config" in proc.stderr and "seed" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    proc = armtraj("dataset", "info", str(reference[0].parent))
+    assert proc.returncode == 2 and "not an armtraj dataset" in proc.stderr
+
+
+def test_bad_input_is_a_clear_error(tmp_path):
+    proc = armtraj(
+        "datagen", "--distribution", "nope", "--n", "2", "--seed", "1", "--out", str(tmp_path / "x")
+    )
+    assert proc.returncode == 2 and "nope" in proc.stderr and "Traceback" not in proc.stderr
+    proc = armtraj("datagen", "--n", "0", "--seed", "1", "--out", str(tmp_path / "x"))
+    assert proc.returncode == 2 and "n: must be at least 1" in proc.stderr
+
+
+def test_time_limit_records_failed_with_reason(dist, tmp_path):
+    out = tmp_path / "ds"
+    args = datagen_args(dist, out, "--workers", "1")
+    args[args.index("--n") + 1] = "1"
+    args[args.index("--time-limit") + 1] = "0.001"
+    proc = armtraj(*args)
+    assert proc.returncode == 0, proc.stderr
+    summary = info(out)
+    assert summary["counts"]["failed"] == 1
+    from armtraj.datagen import load_record
+
+    _, _, rec = load_record(out, 0)
+    assert rec["status"] == "failed" and "CpuTime" in rec["message"]
+
+
+def test_ray_backend_gives_the_same_digest(dist, reference, tmp_path):
+    out = tmp_path / "ds"
+    marker = tmp_path / "crashed"
+    fault = {"ARMTRAJ_DATAGEN_FAULT": f"crash-once:1:{marker}"}
+    proc = armtraj(
+        *datagen_args(dist, out, "--workers", "2", "--backend", "ray"), env=fault, timeout=400
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert marker.exists()  # a Ray worker died on task 2 and Ray retried it
+    assert info(out)["digest"] == reference[1]["digest"]
+
+
+def test_plot(reference, tmp_path):
+    fig = tmp_path / "fig.png"
+    proc = armtraj("dataset", "plot", str(reference[0]), "-o", str(fig))
+    assert proc.returncode == 0, proc.stderr
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 20_000
