@@ -65,6 +65,8 @@ def provenance(command: str) -> dict:
             "cpu": _cpu_model(),
             "cpu_count": os.cpu_count(),
             "affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+            # Other work on the machine skews timings; the 1-minute load at start shows it.
+            "load_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
         },
         "git": _git_revision(),
     }

@@ -20,7 +20,13 @@ from pathlib import Path
 import numpy as np
 from armtraj.eval.methods import BASELINE, REFERENCE
 from armtraj.eval.metrics import method_order, summarise
-from armtraj.eval.results import problem_path, read_rows, read_runs, trajectory_path
+from armtraj.eval.results import (
+    problem_path,
+    read_rows,
+    read_runs,
+    trajectory_path,
+    with_gaps,
+)
 
 #: The paper's Table 2: (t_f in s, solve time in s) of cases 1-4 (MATLAB/PROPT).
 PAPER_TABLE2 = ((0.2282, 55.7482), (0.3562, 63.5554), (0.3275, 36.4543), (0.3144, 106.3900))
@@ -474,7 +480,8 @@ def _provenance_section(state: dict) -> list[Block]:
         [
             "machine",
             f"{last['machine']['cpu']}; {last['machine']['cpu_count']} CPUs "
-            f"({last['machine']['affinity']} usable); {last['machine']['platform']}",
+            f"({last['machine']['affinity']} usable); {last['machine']['platform']}; "
+            f"load average at start {last['machine'].get('load_1min', DASH)}",
         ],
     ]
     blocks = [Block("h2", "Provenance"), _table(["", "latest invocation"], lines)]
@@ -559,7 +566,7 @@ def write_report(out: str | Path) -> list[dict]:
     from armtraj.eval.runner import EVAL_FILE
 
     out = Path(out)
-    rows = read_rows(out)
+    rows = with_gaps(read_rows(out))  # in memory: safe beside a run still appending
     state_path = out / EVAL_FILE
     state = json.loads(state_path.read_text()) if state_path.exists() else {}
     methods = method_order(rows, state.get("methods", []))

@@ -190,20 +190,20 @@ def _run_method(out: Path, spec: MethodSpec, options: MethodOptions, tasks: list
         if proc.returncode == EXIT_SETUP:
             return "setup failed (see runs.jsonl)"
         # The process died: the marker names the pair that killed it; record it and go on.
-        task = marker.read_text().strip() if marker.exists() else ""
+        task, _, phase = (marker.read_text() if marker.exists() else "").partition("\n")
         victim = next((t for t in pending if t.task == task), None)
         if victim is None:
             return f"worker exited with code {proc.returncode} outside any task"
         if pair_key(spec.name, task) not in {r["key"] for r in read_rows(out)}:
-            _record_death(out, spec, victim, proc.returncode)
+            _record_death(out, spec, victim, proc.returncode, phase.strip() or "call")
 
 
-def _record_death(out: Path, spec: MethodSpec, task: Task, code: int) -> None:
+def _record_death(out: Path, spec: MethodSpec, task: Task, code: int, phase: str) -> None:
     from armtraj.trajectory import Trajectory
     from armtraj.verify import verify
 
     how = f"signal {-code}" if code < 0 else f"exit code {code}"
-    error = f"worker process died ({how})"
+    error = f"worker process died ({how}) in its {phase}"
     traj = Trajectory.failure(task.problem.arm.n, "failed", spec.name, f"crash: {error}")
     path = trajectory_path(out, spec.name, task.task)
     traj.save(path)

@@ -6,8 +6,8 @@ it on every task, timing only the call that returns the trajectory. Each traject
 saved, read back and checked by the reference verifier; the row is appended to
 results.jsonl at once. An exception in a call is that pair's result; the run goes on.
 
-Before each call the task id is written to a marker file, so that if the process dies
-outright (a segfault in a native library), the runner knows which pair killed it.
+Before each call (warm-up included) the task id is written to a marker file, so that if the
+process dies outright (a segfault in a native library), the runner knows which pair killed it.
 """
 
 from __future__ import annotations
@@ -76,9 +76,12 @@ def run_job(job: dict) -> int:
     warm: dict[str, str] = {}
     for t in tasks:
         warm.setdefault(shape_key(problems[t["task"]]), t["task"])
+    marker = marker_path(out, spec.name)
+    marker.parent.mkdir(parents=True, exist_ok=True)
     began = time.perf_counter()
     warm_errors = []
     for task in warm.values():
+        marker.write_text(f"{task}\nwarm-up")
         try:
             runner(problems[task])
         except Exception as err:  # noqa: BLE001 - the timed call will record it
@@ -87,14 +90,12 @@ def run_job(job: dict) -> int:
     if warm_errors:
         run["warmup_errors"] = warm_errors[:10]
 
-    marker = marker_path(out, spec.name)
-    marker.parent.mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
 
     for t in tqdm(tasks, desc=spec.name, unit="task", disable=None, file=sys.stderr):
         task = t["task"]
         problem = problems[task]
-        marker.write_text(task)
+        marker.write_text(f"{task}\ntimed call")
         error = None
         t0 = time.perf_counter()
         try:

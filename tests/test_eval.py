@@ -39,9 +39,9 @@ CUSTOM_METHODS = textwrap.dedent(
     def make_faulty(options):
         faults = json.loads(os.environ["EVAL_FAULTS"])
         def run(problem):
-            if _goal(problem) == faults.get("raise"):
+            if _goal(problem) in faults.get("raise", []):
                 raise RuntimeError("deliberate failure")
-            if _goal(problem) == faults.get("exit"):
+            if _goal(problem) in faults.get("exit", []):
                 os._exit(7)
             return Trajectory.failure(problem.arm.n, "failed", "faulty", "no plan")
         return run
@@ -209,7 +209,9 @@ def _faulty_env(tmp_path: Path, faults: dict) -> dict:
 def test_a_crashing_method_records_the_failure_and_goes_on(tmp_path):
     dist = get_distribution("hera-reach")
     goal = [[round(v, 9) for v in dist.sample(3, i).goal] for i in range(4)]
-    env = _faulty_env(tmp_path, {"raise": goal[1], "exit": goal[2]})
+    # Circle counts 0, 3, 0, 2: tasks 0, 1 and 3 are warm-up calls (one per shape), 2 is not.
+    assert [len(dist.sample(3, i).circles) for i in range(4)] == [0, 3, 0, 2]
+    env = _faulty_env(tmp_path, {"raise": [goal[1]], "exit": [goal[2], goal[3]]})
     out = tmp_path / "out"
     proc = armtraj("eval", "--distribution", "hera-reach", "--n", "4", "--seed", "3",
                    "--methods", "faulty=custom_methods:make_faulty", "--no-paper-cases",
@@ -220,13 +222,14 @@ def test_a_crashing_method_records_the_failure_and_goes_on(tmp_path):
     assert len(rows) == 4
     errors = {t: r["error"] for t, r in rows.items()}
     assert "RuntimeError: deliberate failure" in errors["hera-reach-s3-00001"]
-    assert "worker process died (exit code 7)" in errors["hera-reach-s3-00002"]
-    assert errors["hera-reach-s3-00000"] is None and errors["hera-reach-s3-00003"] is None
+    assert "worker process died (exit code 7) in its timed call" in errors["hera-reach-s3-00002"]
+    assert "worker process died (exit code 7) in its warm-up" in errors["hera-reach-s3-00003"]
+    assert errors["hera-reach-s3-00000"] is None
     assert not any(r["feasible"] for r in rows.values())
     for t in rows:
         assert (out / "trajectories" / "faulty" / f"{t}.json").is_file()
     summary = json.loads((out / "summary.json").read_text())["methods"][0]
-    assert summary["crashes"] == 2 and summary["feasible_pct"] == 0
+    assert summary["crashes"] == 3 and summary["feasible_pct"] == 0
 
 
 def test_an_interrupted_eval_resumes_without_redoing_pairs(tmp_path):
