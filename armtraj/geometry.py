@@ -78,6 +78,8 @@ def _segment_body_gap(body: Body, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     s1 = np.where(flat, 1.0, np.clip(s1, 0.0, 1.0))
 
     poly = np.asarray(body.poly, float)
+    # The gap is linear in s even for a constant profile: pad to at least degree 1.
+    poly = np.concatenate([np.zeros(max(0, 2 - len(poly))), poly])
     # gap(s) = (a_y + s dy) - P(a_x + s dx), as polynomial coefficients in s per segment.
     m = len(a)
     deg = len(poly) - 1
