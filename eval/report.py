@@ -46,7 +46,10 @@ def fmt_pct(x: float | None) -> str:
 
 
 def fmt_ms(seconds: float | None) -> str:
-    return DASH if seconds is None else f"{seconds * 1e3:.4g}"
+    if seconds is None:
+        return DASH
+    ms = seconds * 1e3
+    return f"{ms:.0f}" if ms >= 1000 else f"{ms:.4g}"  # 4 significant digits, no exponent
 
 
 def fmt_speedup(x: float | None) -> str:
