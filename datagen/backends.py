@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import functools
+import json
+import logging
 import os
 import sys
 import time
@@ -150,15 +153,17 @@ def run_local(
                 slot.kill()
 
 
-def _ray_record(job_dict: dict, index: int) -> dict:
-    """Ray task: the solver is cached per worker process, so its OCP is built once."""
+@functools.lru_cache(maxsize=4)
+def _solver_for(job_json: str) -> Any:
+    """One TaskSolver per job and process (Ray reuses worker processes), like ``ocp_for``."""
     from armtraj.datagen.records import JobConfig, TaskSolver
 
-    key = ("armtraj.datagen", repr(sorted(job_dict.items())))
-    cache = _ray_record.__dict__.setdefault("solvers", {})
-    if key not in cache:
-        cache[key] = TaskSolver(JobConfig.from_dict(job_dict))
-    return cache[key].record(index)
+    return TaskSolver(JobConfig.from_dict(json.loads(job_json)))
+
+
+def _ray_record(job_json: str, index: int) -> dict:
+    """Ray task: the solver and its OCP are built once per worker process, then reused."""
+    return _solver_for(job_json).record(index)
 
 
 def run_ray(
@@ -181,18 +186,15 @@ def run_ray(
         env[FAULT_ENV] = os.environ[FAULT_ENV]
     started_here = not ray.is_initialized()
     if started_here:
-        kwargs: dict[str, Any] = {
-            "runtime_env": {"env_vars": env},
-            "include_dashboard": False,
-            "log_to_driver": False,
-            "logging_level": "ERROR",
-        }
+        kwargs: dict[str, Any] = {"runtime_env": {"env_vars": env}, "log_to_driver": False}
         if address:
             ray.init(address=address, **kwargs)
-        else:
-            ray.init(num_cpus=workers, **kwargs)
+        else:  # a private local Ray for this job, quiet and without a dashboard
+            ray.init(
+                num_cpus=workers, include_dashboard=False, logging_level=logging.ERROR, **kwargs
+            )
     remote = ray.remote(num_cpus=1, max_retries=MAX_ATTEMPTS - 1)(_ray_record)
-    job_dict = job.to_dict()
+    job_json = json.dumps(job.to_dict(), sort_keys=True)
     capacity = max(1, int(ray.cluster_resources().get("CPU", workers)))
     todo = collections.deque(indices)
     inflight: dict[Any, tuple[int, float]] = {}
@@ -200,7 +202,7 @@ def run_ray(
         while todo or inflight:
             while todo and len(inflight) < capacity and may_submit(todo[0]):
                 index = todo.popleft()
-                inflight[remote.remote(job_dict, index)] = (index, time.monotonic())
+                inflight[remote.remote(job_json, index)] = (index, time.monotonic())
             if not inflight:
                 time.sleep(0.05)
                 continue

@@ -17,7 +17,7 @@ import numpy as np
 
 from armtraj.arm import REST_POSES
 from armtraj.geometry import circle_gaps, pose_clearance
-from armtraj.problem import Problem, ProblemError, parse_arm, parse_body
+from armtraj.problem import Problem, ProblemError, _number, _vector, parse_arm, parse_body
 
 #: Redraws of one circle before it is dropped (DESIGN.md).
 CIRCLE_TRIES = 100
@@ -50,13 +50,16 @@ class TaskDistribution:
         parse_body(self.body)
         n = arm.n
         if len(self.goal_ranges) != n:
-            raise ProblemError(f"goal_ranges: expected {n} [lo, hi] ranges, got {len(self.goal_ranges)}")
+            got = len(self.goal_ranges)
+            raise ProblemError(f"goal_ranges: expected {n} [lo, hi] ranges, got {got}")
         if self.start is not None and len(self.start) != n:
             raise ProblemError(f"start: expected {n} values, got {len(self.start)}")
         for name in ("circle_rho", "circle_angle", "circle_radius", "circle_count"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-                raise ProblemError(f"{name}: expected finite [lo, hi] with lo <= hi, got {[lo, hi]}")
+                raise ProblemError(
+                    f"{name}: expected finite [lo, hi] with lo <= hi, got {[lo, hi]}"
+                )
         for i, (lo, hi) in enumerate(self.goal_ranges):
             if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
                 raise ProblemError(f"goal_ranges[{i}]: expected finite [lo, hi], got {[lo, hi]}")
@@ -79,12 +82,29 @@ class TaskDistribution:
         if unknown:
             raise ProblemError(f"distribution: unknown keys {sorted(unknown)}")
         d = dict(d)
-        for key in ("goal_ranges",):
+        if "goal_ranges" in d:
+            ranges = d["goal_ranges"]
+            if not isinstance(ranges, (list, tuple)):
+                raise ProblemError(f"goal_ranges: expected a list of [lo, hi], got {ranges!r}")
+            d["goal_ranges"] = tuple(_pair(r, f"goal_ranges[{i}]") for i, r in enumerate(ranges))
+        for key in ("circle_count", "circle_rho", "circle_angle", "circle_radius"):
             if key in d:
-                d[key] = tuple(tuple(r) for r in d[key])
-        for key in ("start", "circle_count", "circle_rho", "circle_angle", "circle_radius"):
-            if d.get(key) is not None:
-                d[key] = tuple(d[key])
+                d[key] = _pair(d[key], key)
+        if "circle_count" in d and not all(float(v).is_integer() for v in d["circle_count"]):
+            raise ProblemError(f"circle_count: expected integers, got {list(d['circle_count'])}")
+        if "circle_count" in d:
+            d["circle_count"] = tuple(int(v) for v in d["circle_count"])
+        if d.get("start") is not None:
+            d["start"] = _vector(d["start"], "start")
+        for key in ("clearance", "min_move", "circle_margin"):
+            if key in d:
+                d[key] = _number(d[key], key, nonneg=True)
+        if d.get("tool_speed_limit") is not None:
+            d["tool_speed_limit"] = _number(
+                d["tool_speed_limit"], "tool_speed_limit", positive=True
+            )
+        if "name" in d and not isinstance(d["name"], str):
+            raise ProblemError(f"name: expected a string, got {d['name']!r}")
         try:
             return cls(**d)
         except TypeError as err:
@@ -114,7 +134,9 @@ class TaskDistribution:
             if pose_ok(goal) and np.max(np.abs(goal - start)) >= self.min_move:
                 break
         else:
-            raise ProblemError(f"distribution {self.name}: no valid start/goal in {POSE_TRIES} draws")
+            raise ProblemError(
+                f"distribution {self.name}: no valid start/goal in {POSE_TRIES} draws"
+            )
 
         circles = []
         count = int(rng.integers(self.circle_count[0], self.circle_count[1] + 1))
@@ -140,6 +162,12 @@ class TaskDistribution:
 
     def samples(self, seed: int, n: int, offset: int = 0) -> list[Problem]:
         return [self.sample(seed, offset + i) for i in range(n)]
+
+
+def _pair(value: Any, name: str) -> tuple[float, float]:
+    """A [lo, hi] range of two finite numbers, checked like a problem file's fields."""
+    lo, hi = _vector(value, name, 2)
+    return lo, hi
 
 
 def hera_reach() -> TaskDistribution:

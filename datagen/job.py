@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -105,11 +105,31 @@ def scan(root: Path, job: JobConfig, meta: dict, *, log: bool = True) -> dict[st
     return valid
 
 
-def run_job(root: str | Path, job: JobConfig, options: RunOptions | None = None) -> dict:
-    """Generate (or finish) the dataset of ``job`` in ``root``; returns ``summary(root)``."""
+def run_job(
+    root: str | Path,
+    job: JobConfig,
+    options: RunOptions | None = None,
+    *,
+    on_record: Callable[[dict], None] | None = None,
+) -> dict:
+    """Generate (or finish) the dataset of ``job`` in ``root``; returns ``summary(root)``.
+
+    ``on_record`` is called with every finished record (completion order), e.g. for timing.
+    """
     options = options or RunOptions()
     root = Path(root)
     meta = store.open_for_job(root, job)
+    with store.lock(root):
+        return _run_locked(root, job, meta, options, on_record)
+
+
+def _run_locked(
+    root: Path,
+    job: JobConfig,
+    meta: dict,
+    options: RunOptions,
+    on_record: Callable[[dict], None] | None,
+) -> dict:
     index = scan(root, job, meta)
     meta["index"] = index
     meta["complete"] = False
@@ -128,6 +148,8 @@ def run_job(root: str | Path, job: JobConfig, options: RunOptions | None = None)
     try:
         for record in _records(job, indices, options, may_submit):
             progress.task()
+            if on_record is not None:
+                on_record(record)
             shard = record["index"] // job.shard_size
             pending.setdefault(shard, []).append(record)
             if len(pending[shard]) == len(job.shard_range(shard)):

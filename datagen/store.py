@@ -126,6 +126,22 @@ def open_for_job(root: str | Path, job: JobConfig) -> dict[str, Any]:
     return meta
 
 
+def lock(root: str | Path) -> Any:
+    """Hold ``DIR/.lock`` for the job's lifetime; refuse a second writer of the same store.
+
+    An flock dies with its process, so a job killed with kill -9 leaves no stale lock.
+    """
+    import fcntl
+
+    f = open(Path(root) / ".lock", "a+")  # noqa: SIM115 - held open until the job ends
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise StoreError(f"{root}: another datagen job is writing this dataset") from None
+    return f
+
+
 def remove_stale_temporaries(root: str | Path) -> list[str]:
     """Delete shards a killed writer left half-written; returns their names."""
     removed = []

@@ -185,6 +185,40 @@ def test_bad_input_is_a_clear_error(tmp_path):
     assert proc.returncode == 2 and "n: must be at least 1" in proc.stderr
 
 
+def test_custom_distribution_file_is_validated(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    for text, words in [
+        ("circle_count: [1]", "circle_count: expected 2 values"),
+        ("goal_ranges: [[0, 1]]", "goal_ranges: expected 2"),
+        ("clearance: -1", "clearance: must not be negative"),
+        ("colour: red", "unknown keys ['colour']"),
+        ("arm: [1, 2", "cannot parse"),
+    ]:
+        bad.write_text(text + "\n")
+        proc = armtraj(
+            "datagen",
+            "--distribution",
+            str(bad),
+            "--n",
+            "1",
+            "--seed",
+            "0",
+            "--out",
+            str(tmp_path / "x"),
+        )
+        assert proc.returncode == 2 and words in proc.stderr, (text, proc.stderr)
+        assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_second_writer_is_refused(dist, reference):
+    from armtraj.datagen.store import lock
+
+    with lock(reference[0]):
+        proc = armtraj(*datagen_args(dist, reference[0]))
+    assert proc.returncode == 2 and "another datagen job" in proc.stderr
+
+
 def test_time_limit_records_failed_with_reason(dist, tmp_path):
     out = tmp_path / "ds"
     args = datagen_args(dist, out, "--workers", "1")
@@ -217,3 +251,22 @@ def test_plot(reference, tmp_path):
     proc = armtraj("dataset", "plot", str(reference[0]), "-o", str(fig))
     assert proc.returncode == 0, proc.stderr
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 20_000
+
+
+@pytest.mark.slow
+def test_hanging_worker_is_stopped_and_recorded(dist, tmp_path):
+    """The worker guard (starts x time limit + 30 s) stops a task the solver cannot."""
+    out = tmp_path / "ds"
+    args = datagen_args(dist, out, "--workers", "1")
+    args[args.index("--n") + 1] = "2"
+    args[args.index("--time-limit") + 1] = "1"
+    began = time.monotonic()
+    proc = armtraj(*args, env={"ARMTRAJ_DATAGEN_FAULT": "hang:0"})
+    assert proc.returncode == 0, proc.stderr
+    assert time.monotonic() - began < 120
+    from armtraj.datagen import load_record
+
+    _, traj, rec = load_record(out, 0)
+    assert rec["status"] == "failed" and rec["message"].startswith("time limit")
+    assert traj is None and rec["task"] is not None  # the task is still there to rebuild
+    assert load_record(out, 1)[2]["status"] == "ok"  # the next task ran on a fresh worker
