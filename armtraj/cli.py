@@ -76,4 +76,7 @@ def write_json(path: str | Path, data: object) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the imported module's main: handlers raise armtraj.cli.UsageError, not __main__'s.
+    from armtraj.cli import main as _main
+
+    sys.exit(_main())
