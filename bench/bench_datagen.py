@@ -6,7 +6,9 @@
 Each configuration runs in a fresh subprocess (so peak memory is its own): the job is the
 real one (`run_job`: spawned worker pool, zarr shards, index). Two rates are printed:
 ``overall`` (tasks / wall time, OCP builds included) and ``steady`` (the second half of the
-tasks over the time they took, after every worker has built its OCPs). Memory: the driver's
+tasks over the time they took, after every worker has built its OCPs); CPU s/task is the
+workers' CPU time per task (equal for 1 and 2 workers when the pool adds no overhead, so a
+speedup below 2x then means the cores were busy with other work). Memory: the driver's
 and the largest worker's peak RSS for a small and a large N (4x); it must not grow with N.
 The machine is shared: the load average at the start and end is printed beside the numbers.
 """
@@ -40,6 +42,7 @@ def child(args: argparse.Namespace) -> None:
             on_record=lambda _r: done.append(time.perf_counter() - began),
         )
     wall = time.perf_counter() - began
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     half = len(done) // 2
     steady = (len(done) - half) / (done[-1] - done[half - 1]) if half >= 1 else float("nan")
     print(
@@ -51,7 +54,8 @@ def child(args: argparse.Namespace) -> None:
                 "overall_tasks_per_s": len(done) / wall,
                 "steady_tasks_per_s": steady,
                 "driver_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                "worker_peak_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
+                "worker_peak_mb": kids.ru_maxrss / 1024,
+                "worker_cpu_s_per_task": (kids.ru_utime + kids.ru_stime) / len(done),
                 "counts": result["counts"],
             }
         )

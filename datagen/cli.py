@@ -92,6 +92,29 @@ def _short(result: dict) -> dict:
     return {k: result[k] for k in keys}
 
 
+def _grouped(problems: dict[str, str]) -> list[tuple[str, str]]:
+    """(names, what) with runs of consecutive missing shards folded into one range."""
+    out: list[tuple[str, str]] = []
+    run: list[str] = []
+
+    def flush() -> None:
+        if run:
+            out.append((run[0] if len(run) == 1 else f"{run[0]}-{run[-1]} ({len(run)})", "missing"))
+            run.clear()
+
+    for name, what in problems.items():
+        if what == "missing" and (not run or int(name[1:]) == int(run[-1][1:]) + 1):
+            run.append(name)
+            continue
+        flush()
+        if what == "missing":
+            run.append(name)
+        else:
+            out.append((name, what))
+    flush()
+    return out
+
+
 def _open_summary(path: str) -> dict:
     from armtraj.datagen.job import summary
     from armtraj.datagen.store import StoreError
@@ -124,8 +147,8 @@ def _info(args: argparse.Namespace) -> int:
             f"mean {s['mean']:.4f}, max {s['max']:.4f}"
         )
     print(f"  digest: {result['digest'] or '(incomplete) ' + result['partial_digest']}")
-    for name, what in result["problems"].items():
-        print(f"  {name}: {what}")
+    for name, what in _grouped(result["problems"]):
+        print(f"  shard {name}: {what}")
     return EXIT_OK
 
 
@@ -136,7 +159,7 @@ def _check(args: argparse.Namespace) -> int:
         report = check_store(args.dir)
     except StoreError as err:
         raise UsageError(str(err)) from None
-    for name, what in report["problems"].items():
+    for name, what in _grouped(report["problems"]):
         print(f"{args.dir}: shard {name}: {what}")
     for name in report["stale"]:
         print(f"{args.dir}: {name}: stale temporary (removed by the next datagen run)")
