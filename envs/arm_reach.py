@@ -23,6 +23,8 @@ from armtraj.geometry import body_gaps, circle_gaps
 from armtraj.problem import Problem, ProblemError
 from armtraj.verify import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL
 
+#: ``torque``: a * torque_limit; ``acceleration``: computed torque for qdd = a * v_limit / dt.
+ACTION_MODES = ("torque", "acceleration")
 #: Gap features are clipped to this distance (m): farther obstacles read as "far".
 _GAP_CLIP = 0.3
 #: Angle features are clipped to this magnitude (rad); a valid pose never comes close.
@@ -71,7 +73,16 @@ class ArmReachEnv(gym.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (n,), float32)``: joint torques as fractions of the arm's torque limits.
+    ``Box(-1, 1, (n,), float32)``. With ``action_mode="torque"`` (the default) the joint
+    torques as fractions of the arm's torque limits. With ``action_mode="acceleration"`` the
+    desired joint accelerations as fractions of ``velocity_limit / dt`` (|a| = 1 changes a
+    joint's speed by its limit in one step), turned into the torque held over the step by the
+    model's inverse dynamics at the step's start and clipped to the torque limits. HERA's
+    joints are so light for their 9.9 N m that, at the default ``dt``, torque actions above
+    about 2% of the limit on joint 2 pass its speed limit within one step, and joint 1's torque
+    must be matched on joint 2 to within that; the acceleration mode decouples the joints and
+    spreads the useful range over the whole Box. The torque actually applied is ``info["tau"]``
+    and is what rollouts record, so the verifier judges it like any other trajectory.
 
     ## Observation Space
 
@@ -111,7 +122,8 @@ class ArmReachEnv(gym.Env):
     substep, a link penetrates a circle or the body profile, a joint leaves its limits, or a
     joint speed exceeds its limit by more than the verifier's relative 1e-3: speed limits are
     enforced by termination, exactly as the verifier judges them. ``info`` has ``outcome``
-    (``running``, ``success``, ``collision``, ``speed``, ``joint_limit``) and ``is_success``.
+    (``running``, ``success``, ``collision``, ``speed``, ``joint_limit``), ``is_success``,
+    ``q``, ``qd`` and the applied torque ``tau``.
 
     ## Episode Truncation
 
@@ -121,8 +133,8 @@ class ArmReachEnv(gym.Env):
     ## Arguments
 
     ``gymnasium.make("armtraj/ArmReach-v0", distribution="hera-reach", dt=0.01, substeps=20,
-    max_circles=3, reward=None, render_mode=None)``. ``distribution`` is a built-in name or a
-    distribution file (:func:`armtraj.datagen.distributions.get_distribution`); ``reward`` a
+    max_circles=3, reward=None, action_mode="torque", render_mode=None)``. ``distribution`` is
+    a built-in name or a distribution file (``get_distribution``); ``reward`` a
     :class:`RewardConfig` or its dict. ``dt = 0.01`` s is about 1/30 of a typical optimal
     motion, fine enough to lose at most a few percent of t_f to the control grid, coarse enough
     that an episode is 20-60 decisions long.
@@ -141,6 +153,7 @@ class ArmReachEnv(gym.Env):
         substeps: int = 20,
         max_circles: int = 3,
         reward: RewardConfig | dict | None = None,
+        action_mode: str = "torque",
         render_mode: str | None = None,
     ) -> None:
         from armtraj.datagen.distributions import get_distribution
@@ -157,9 +170,12 @@ class ArmReachEnv(gym.Env):
         self.dt = float(dt)
         self.substeps = int(substeps)
         self.max_circles = int(max_circles)
-        self.reward_config = RewardConfig(**reward) if isinstance(reward, dict) else (
-            reward or RewardConfig()
+        self.reward_config = (
+            RewardConfig(**reward) if isinstance(reward, dict) else (reward or RewardConfig())
         )
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode: expected one of {ACTION_MODES}, got {action_mode!r}")
+        self.action_mode = action_mode
         self.render_mode = render_mode
         self.n = self.distribution.sample(seed=0, index=0).arm.n
 
@@ -173,7 +189,7 @@ class ArmReachEnv(gym.Env):
         self.problem: Problem | None = None
         self._x = np.zeros(2 * n)
         self._steps = 0
-        self._figure = None
+        self._tau = np.zeros(n)
 
     # ----------------------------------------------------------------- dynamics
 
@@ -239,6 +255,7 @@ class ArmReachEnv(gym.Env):
             "t": self._steps * self.dt,
             "q": self._x[:n].copy(),
             "qd": self._x[n:].copy(),
+            "tau": self._tau.copy(),
         }
 
     # ---------------------------------------------------------------- gym API
@@ -266,6 +283,7 @@ class ArmReachEnv(gym.Env):
         self.problem = problem
         self._x = np.concatenate([np.asarray(problem.start, float), np.zeros(self.n)])
         self._steps = 0
+        self._tau = np.zeros(self.n)
         return self._obs(), self._info("running")
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -273,7 +291,8 @@ class ArmReachEnv(gym.Env):
             raise RuntimeError("ArmReachEnv.step: call reset() first")
         p, n, cfg = self.problem, self.n, self.reward_config
         a = np.clip(np.asarray(action, float).reshape(n), -1.0, 1.0)
-        tau = a * np.asarray(p.arm.torque_limit)
+        tau = self._torque(a)
+        self._tau = tau
         goal = np.asarray(p.goal)
         phi0 = potential(self._x[:n], self._x[n:], goal)
         states = np.asarray(self._stepper(p.arm)(self._x, tau, self.dt / self.substeps)).T
@@ -289,6 +308,18 @@ class ArmReachEnv(gym.Env):
             reward -= cfg.failure_penalty
         obs = self._obs(None if body is None else float(body[-1]))
         return obs, float(reward), outcome != "running", False, self._info(outcome)
+
+    def _torque(self, a: np.ndarray) -> np.ndarray:
+        """The torque held over the step: scaled action, or computed torque for an acceleration."""
+        limit = np.asarray(self.problem.arm.torque_limit)
+        if self.action_mode == "torque":
+            return a * limit
+        n = self.n
+        qdd = a * np.asarray(self.problem.arm.velocity_limit) / self.dt
+        tau = np.asarray(
+            self.problem.arm.model.inverse_dynamics(self._x[:n], self._x[n:], qdd)
+        ).ravel()
+        return np.clip(tau, -limit, limit)
 
     def _judge(self, states: np.ndarray, body: np.ndarray | None) -> str:
         """Outcome of the step from the states at its substeps and their body gaps."""

@@ -35,10 +35,15 @@ class EnvConfig:
     max_circles: int = 3  #: circle slots in the observation
     max_episode_steps: int = 200  #: truncation horizon (steps)
     reward: dict[str, float] = field(default_factory=dict)  #: RewardConfig fields
+    action_mode: str = "torque"  #: "torque" or "acceleration" (see ArmReachEnv)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ProblemError(f"env.dt: must be positive, got {self.dt}")
+        from armtraj.envs.arm_reach import ACTION_MODES
+
+        if self.action_mode not in ACTION_MODES:
+            raise ProblemError(f"env.action_mode: expected one of {ACTION_MODES}")
         if self.substeps < 1 or self.max_circles < 0 or self.max_episode_steps < 1:
             raise ProblemError("env: substeps >= 1, max_circles >= 0, max_episode_steps >= 1")
         from armtraj.envs.arm_reach import RewardConfig
@@ -56,6 +61,7 @@ class EnvConfig:
             "substeps": self.substeps,
             "max_circles": self.max_circles,
             "reward": dict(self.reward),
+            "action_mode": self.action_mode,
             "max_episode_steps": self.max_episode_steps,
         }
 
@@ -258,14 +264,16 @@ def train(
     kwargs = env_cfg.make_kwargs(distribution)
     max_steps = kwargs.pop("max_episode_steps")
     venv = make_vec_env(
-        ENV_ID, n_envs=train_cfg.n_envs, seed=seed,
+        ENV_ID,
+        n_envs=train_cfg.n_envs,
+        seed=seed,
         env_kwargs={**kwargs, "max_episode_steps": max_steps},
     )
     eval_problems = dist.samples(train_cfg.eval_seed, train_cfg.eval_episodes)
     eval_env = make_vec_env(
-        lambda: FixedTasks(gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs),
-                            eval_problems),
-        n_envs=1, seed=seed + 1,
+        lambda: FixedTasks(gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs), eval_problems),
+        n_envs=1,
+        seed=seed + 1,
     )
     cls = _algo_class(algo)
     latest = _latest_checkpoint(run) if resume else None
@@ -278,25 +286,37 @@ def train(
         done = 0
         algo_kwargs = _algo_kwargs(algo, cfg[algo], venv.action_space.shape[0])
         model = cls(env=venv, seed=seed, verbose=0, **algo_kwargs)
-    callbacks = CallbackList([
-        EvalCallback(
-            eval_env, n_eval_episodes=train_cfg.eval_episodes,
-            eval_freq=max(train_cfg.eval_freq // train_cfg.n_envs, 1),
-            best_model_save_path=str(run), log_path=str(run), deterministic=True, verbose=0,
-        ),
-        CheckpointCallback(
-            max(train_cfg.checkpoint_freq // train_cfg.n_envs, 1), str(run / "checkpoints"),
-            save_replay_buffer=algo != "ppo",
-        ),
-        _callbacks(steps, None if train_cfg.max_minutes is None else 60 * train_cfg.max_minutes,
-                   done),
-    ])
+    callbacks = CallbackList(
+        [
+            EvalCallback(
+                eval_env,
+                n_eval_episodes=train_cfg.eval_episodes,
+                eval_freq=max(train_cfg.eval_freq // train_cfg.n_envs, 1),
+                best_model_save_path=str(run),
+                log_path=str(run),
+                deterministic=True,
+                verbose=0,
+            ),
+            CheckpointCallback(
+                max(train_cfg.checkpoint_freq // train_cfg.n_envs, 1),
+                str(run / "checkpoints"),
+                save_replay_buffer=algo != "ppo",
+            ),
+            _callbacks(
+                steps, None if train_cfg.max_minutes is None else 60 * train_cfg.max_minutes, done
+            ),
+        ]
+    )
     began = time.perf_counter()
     model.learn(max(steps - done, 0), callback=callbacks, reset_num_timesteps=latest is None)
     wall = time.perf_counter() - began
     model.save(run / FINAL_MODEL)
-    summary = {"algo": algo, "steps_done": int(model.num_timesteps), "wall_s": round(wall, 1),
-               "steps_per_s": round((model.num_timesteps - done) / max(wall, 1e-9), 1)}
+    summary = {
+        "algo": algo,
+        "steps_done": int(model.num_timesteps),
+        "wall_s": round(wall, 1),
+        "steps_per_s": round((model.num_timesteps - done) / max(wall, 1e-9), 1),
+    }
     evals = run / "evaluations.npz"
     if evals.exists():
         data = np.load(evals)
@@ -368,7 +388,6 @@ def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> T
     began = time.perf_counter()
     obs, info = env.reset(seed=0, options={"problem": problem})
     n = problem.arm.n
-    limit = np.asarray(problem.arm.torque_limit)
     qs, qds, taus, infer = [info["q"]], [info["qd"]], [], []
     outcome, terminated, truncated = "running", False, False
     while not (terminated or truncated):
@@ -377,7 +396,7 @@ def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> T
         infer.append(time.perf_counter() - t0)
         action = np.clip(np.asarray(action, float).reshape(n), -1.0, 1.0)
         obs, _, terminated, truncated, info = env.step(action.astype(np.float32))
-        taus.append(action * limit)
+        taus.append(info["tau"])
         qs.append(info["q"])
         qds.append(info["qd"])
         outcome = info["outcome"]

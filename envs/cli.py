@@ -22,15 +22,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--distribution", default="hera-reach", help="built-in name or file")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--config", help="YAML merged over the packaged rl.yaml")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override one setting (YAML value), e.g. train.max_minutes=25")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one setting (YAML value), e.g. train.max_minutes=25",
+    )
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     p.set_defaults(handler=_train)
 
     p = rl_sub.add_parser("eval", help="roll a trained policy out on tasks; writes trajectories")
     p.add_argument("--model", required=True, help="run folder (or a model zip inside one)")
-    p.add_argument("--problems", required=True,
-                   help="folder of armtraj.problem/1 files, or a distribution name or file")
+    p.add_argument(
+        "--problems",
+        required=True,
+        help="folder of armtraj.problem/1 files, or a distribution name or file",
+    )
     p.add_argument("--n", type=int, default=100, help="tasks drawn from a distribution")
     p.add_argument("--seed", type=int, default=20_240_601, help="distribution seed of the tasks")
     p.add_argument("--out", required=True, help="folder for trajectories and summary.json")
@@ -38,14 +46,24 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from armtraj.datagen.distributions import get_distribution
     from armtraj.envs.baselines import resolve_config, train
 
     if args.steps < 1:
         raise UsageError(f"--steps: must be at least 1, got {args.steps}")
+    get_distribution(args.distribution)  # bad names fail before the heavy imports
     config = resolve_config(args.config, args.set)
     command = shlex.join(["armtraj", *sys.argv[1:]])
-    summary = train(args.algo, args.steps, args.out, distribution=args.distribution,
-                    seed=args.seed, config=config, resume=args.resume, command=command)
+    summary = train(
+        args.algo,
+        args.steps,
+        args.out,
+        distribution=args.distribution,
+        seed=args.seed,
+        config=config,
+        resume=args.resume,
+        command=command,
+    )
     print(json.dumps(summary))
     return EXIT_OK
 
@@ -86,15 +104,17 @@ def _eval(args: argparse.Namespace) -> int:
         if not Path(args.problems).is_dir():  # drawn here: write them beside their rollouts
             (out / "problems").mkdir(parents=True, exist_ok=True)
             problem.save(out / "problems" / f"{name}.json")
-        rows.append({
-            "task": name,
-            "status": traj.status,
-            "outcome": traj.extra["outcome"],
-            "feasible": report.feasible,
-            "t_f": traj.t_f,
-            "inference_time_per_step_s": traj.extra["inference_time_per_step_s"],
-            "reason": report.reason,
-        })
+        rows.append(
+            {
+                "task": name,
+                "status": traj.status,
+                "outcome": traj.extra["outcome"],
+                "feasible": report.feasible,
+                "t_f": traj.t_f,
+                "inference_time_per_step_s": traj.extra["inference_time_per_step_s"],
+                "reason": report.reason,
+            }
+        )
     feasible = [r for r in rows if r["feasible"]]
     summary = {
         "model": policy.source,
@@ -105,9 +125,11 @@ def _eval(args: argparse.Namespace) -> int:
         "env_verifier_disagreements": sum((r["status"] == "ok") != r["feasible"] for r in rows),
         "median_t_f_feasible": float(np.median([r["t_f"] for r in feasible])) if feasible else None,
         "median_inference_time_per_step_s": float(
-            np.median([r["inference_time_per_step_s"] for r in rows])),
-        "outcomes": {k: sum(r["outcome"] == k for r in rows) for k in
-                     sorted({r["outcome"] for r in rows})},
+            np.median([r["inference_time_per_step_s"] for r in rows])
+        ),
+        "outcomes": {
+            k: sum(r["outcome"] == k for r in rows) for k in sorted({r["outcome"] for r in rows})
+        },
         "tasks": rows,
     }
     write_json(out / "summary.json", summary)

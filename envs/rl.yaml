@@ -6,6 +6,7 @@ env:
   substeps: 20         # RK4 steps per control period (= the verifier's 21 check points)
   max_circles: 3       # padded circle slots in the observation
   max_episode_steps: 200
+  action_mode: acceleration  # decoupled joints; "torque" is the env's default (see docs/rl.md)
   reward:
     time_penalty: 0.1
     shaping_weight: 1.0
@@ -25,15 +26,15 @@ sac:
   policy: MlpPolicy
   learning_rate: 3.0e-4
   buffer_size: 300000
-  learning_starts: 2000
-  batch_size: 256
+  learning_starts: 1000
+  batch_size: 128
   gamma: 0.98
   tau: 0.005
   train_freq: 1
   gradient_steps: 1
   ent_coef: auto
   policy_kwargs:
-    net_arch: [128, 128]  # 2 cores shared: a smaller net buys ~3x more updates per hour
+    net_arch: [64, 64]   # 2 shared cores: small nets buy more updates per hour
 
 td3:
   policy: MlpPolicy

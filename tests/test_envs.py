@@ -83,7 +83,9 @@ def test_explicit_problem_reset_dict_and_object():
         np.testing.assert_allclose(obs[4:6], problem.goal, atol=1e-6)
         np.testing.assert_array_equal(info["qd"], 0.0)
         mask = obs[16 + 3 : 31 : 5]  # the mask entry of each circle slot
-        np.testing.assert_array_equal(mask, [1.0] * len(problem.circles) + [0.0] * (3 - len(problem.circles)))
+        np.testing.assert_array_equal(
+            mask, [1.0] * len(problem.circles) + [0.0] * (3 - len(problem.circles))
+        )
 
 
 def test_bad_explicit_problem_names_the_field():
@@ -161,7 +163,9 @@ def test_circle_contact_terminates_as_failure():
     env = gym.make(ENV_ID)
     env.reset(options={"problem": problem})
     for _ in range(60):
-        _, _, terminated, _, info = env.step((tau / np.asarray(arm.torque_limit)).astype(np.float32))
+        _, _, terminated, _, info = env.step(
+            (tau / np.asarray(arm.torque_limit)).astype(np.float32)
+        )
         if terminated:
             break
     assert info["outcome"] == "collision"
@@ -189,3 +193,18 @@ def test_make_vec_sync():
     obs, reward, terminated, truncated, _ = envs.step(np.zeros((2, 2), np.float32))
     assert obs.shape == (2, 32) and reward.shape == (2,)
     envs.close()
+
+
+def test_acceleration_actions_apply_computed_torque_within_limits():
+    env = gym.make(ENV_ID, action_mode="acceleration")
+    env.reset(seed=2)
+    arm = env.unwrapped.problem.arm
+    vlim, tlim = np.asarray(arm.velocity_limit), np.asarray(arm.torque_limit)
+    _, _, terminated, _, info = env.step(np.array([0.5, -0.25], np.float32))
+    # |a| = 1 is a speed change of one limit per step: the decoupled joints follow the request.
+    np.testing.assert_allclose(info["qd"] / vlim, [0.5, -0.25], atol=0.02)
+    assert not terminated and np.all(np.abs(info["tau"]) <= tlim)
+    _, _, terminated, _, info = env.step(np.array([0.0, -1.0], np.float32))
+    assert terminated and info["outcome"] == "speed"  # -1.25 x the limit: enforced, not clipped
+    with pytest.raises(ValueError, match="action_mode"):
+        gym.make(ENV_ID, action_mode="velocity")

@@ -1,0 +1,148 @@
+"""RL baseline against the exact OCP on seeded unseen tasks, judged by the reference verifier.
+
+    python bench/bench_rl.py --model runs/sac-hera-reach --distribution hera-reach \
+        --n 100 --seed 20240601 --starts 2 --out bench/out/rl-hera-reach.json
+
+Reports the verified success rate of the policy's deterministic rollouts, the exact solver's,
+the median ratio t_f(rl) / t_f(exact) on tasks both solve, and the policy's inference time per
+step. Exact results are cached in ``--exact-cache`` (JSON lines), so ``--exact-only`` can solve
+them ahead of time and a rerun reuses them. The policy never saw these tasks: training draws
+tasks with fresh 31-bit seeds at index 0, and its held-out evaluation uses another seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _exact_rows(dist, name: str, seed: int, n: int, starts: int, cache: Path) -> dict[int, dict]:
+    from armtraj.exact import solve
+    from armtraj.verify import verify
+
+    rows: dict[int, dict] = {}
+    if cache.exists():
+        for line in cache.read_text().splitlines():
+            row = json.loads(line)
+            if (row["distribution"], row["seed"], row["starts"]) == (name, seed, starts):
+                rows[row["index"]] = row
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    with cache.open("a") as f:
+        for i in range(n):
+            if i in rows:
+                continue
+            problem = dist.sample(seed, i)
+            traj = solve(problem, starts=starts)
+            feasible = traj.status == "ok" and verify(problem, traj).feasible
+            row = {
+                "distribution": name,
+                "seed": seed,
+                "starts": starts,
+                "index": i,
+                "status": traj.status,
+                "feasible": feasible,
+                "t_f": traj.t_f if feasible else None,
+                "solve_time_s": traj.solve_time_s,
+            }
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+            rows[i] = row
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", help="run folder of `armtraj rl train`")
+    parser.add_argument("--distribution", default="hera-reach")
+    parser.add_argument("--n", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=20_240_601)
+    parser.add_argument("--starts", type=int, default=2, help="exact multi-start count")
+    parser.add_argument("--exact-cache", default="bench/out/rl_exact_cache.jsonl")
+    parser.add_argument("--exact-only", action="store_true", help="only solve (and cache) exact")
+    parser.add_argument("--out", help="JSON report to write")
+    args = parser.parse_args()
+
+    import torch
+
+    from armtraj.datagen.distributions import get_distribution
+
+    torch.set_num_threads(1)
+    dist = get_distribution(args.distribution)
+    exact = _exact_rows(dist, dist.name, args.seed, args.n, args.starts, Path(args.exact_cache))
+    if args.exact_only:
+        print(json.dumps({"exact_feasible": sum(r["feasible"] for r in exact.values())}))
+        return
+    if not args.model:
+        parser.error("--model is required unless --exact-only")
+
+    from armtraj.envs.baselines import load_policy, rollout
+    from armtraj.verify import verify
+
+    policy = load_policy(args.model)
+    rows = []
+    for i in range(args.n):
+        problem = dist.sample(args.seed, i)
+        began = time.perf_counter()
+        traj = rollout(policy, problem)
+        wall = time.perf_counter() - began
+        report = verify(problem, traj)
+        rows.append(
+            {
+                "index": i,
+                "circles": len(problem.circles),
+                "outcome": traj.extra["outcome"],
+                "env_ok": traj.status == "ok",
+                "feasible": report.feasible,
+                "t_f": traj.t_f if report.feasible else None,
+                "steps": len(traj.tau),
+                "inference_s": traj.extra["inference_time_per_step_s"],
+                "rollout_s": wall,
+                "final_q_error": report.goal_q_error,
+                "final_qd_error": report.goal_qd_error,
+                "exact_feasible": exact[i]["feasible"],
+                "exact_t_f": exact[i]["t_f"],
+            }
+        )
+    both = [r for r in rows if r["feasible"] and r["exact_feasible"]]
+    ratios = [r["t_f"] / r["exact_t_f"] for r in both]
+    inference = np.array([r["inference_s"] for r in rows])
+    summary = {
+        "model": policy.source,
+        "distribution": dist.name,
+        "seed": args.seed,
+        "n": args.n,
+        "exact_starts": args.starts,
+        "rl_success_rate_verified": float(np.mean([r["feasible"] for r in rows])),
+        "rl_env_success_rate": float(np.mean([r["env_ok"] for r in rows])),
+        "exact_success_rate_verified": float(np.mean([r["exact_feasible"] for r in rows])),
+        "rl_success_on_exact_feasible": (
+            float(np.mean([r["feasible"] for r in rows if r["exact_feasible"]]))
+            if any(r["exact_feasible"] for r in rows)
+            else None
+        ),
+        "both_solved": len(both),
+        "median_t_f_ratio_rl_over_exact": float(np.median(ratios)) if ratios else None,
+        "inference_time_per_step_ms_median": float(np.median(inference) * 1e3),
+        "inference_time_per_step_ms_p95": float(np.percentile(inference, 95) * 1e3),
+        "rollout_time_ms_median": float(np.median([r["rollout_s"] for r in rows]) * 1e3),
+        "exact_solve_time_s_median": float(
+            np.median([exact[i]["solve_time_s"] for i in range(args.n)])
+        ),
+        "outcomes": {
+            k: sum(r["outcome"] == k for r in rows) for k in sorted({r["outcome"] for r in rows})
+        },
+        "median_final_q_error_rad": float(np.median([r["final_q_error"] for r in rows])),
+        "median_final_qd_error_rad_s": float(np.median([r["final_qd_error"] for r in rows])),
+    }
+    print(json.dumps(summary, indent=2))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps({**summary, "tasks": rows}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

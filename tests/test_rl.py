@@ -1,0 +1,180 @@
+"""`armtraj rl train` / `armtraj rl eval` as a user runs them: tiny budgets, real files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
+from armtraj.verify import verify
+
+
+def _armtraj(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "armtraj.cli", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+TINY = [
+    "--set",
+    "train.eval_freq=100",
+    "--set",
+    "train.eval_episodes=2",
+    "--set",
+    "train.checkpoint_freq=100",
+    "--set",
+    "sac.learning_starts=100",
+    "--set",
+    "sac.buffer_size=2000",
+    "--set",
+    "sac.policy_kwargs={net_arch: [16, 16]}",
+]
+
+
+def test_sac_train_then_eval_writes_verifiable_trajectories(tmp_path):
+    run = tmp_path / "run"
+    res = _armtraj(
+        "rl",
+        "train",
+        "--algo",
+        "sac",
+        "--steps",
+        "200",
+        "--out",
+        str(run),
+        "--seed",
+        "3",
+        *TINY,
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout.strip().splitlines()[-1])
+    assert summary["steps_done"] == 200 and summary["eval_timesteps"] == [100, 200]
+
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["algo"] == "sac" and cfg["seed"] == 3 and cfg["steps"] == 200
+    assert cfg["sac"]["policy_kwargs"] == {"net_arch": [16, 16]}
+    assert cfg["env"]["dt"] == 0.01 and cfg["distribution_spec"]["name"] == "hera-reach"
+    assert "rl train" in cfg["command"]
+    for name in ("model.zip", "best_model.zip", "checkpoints/rl_model_200_steps.zip"):
+        with zipfile.ZipFile(run / name) as z:  # SB3 format: data plus state_dicts
+            assert {"data", "policy.pth"} <= set(z.namelist())
+    assert (run / "checkpoints" / "rl_model_replay_buffer_100_steps.pkl").exists()
+    evals = np.load(run / "evaluations.npz")
+    assert evals["results"].shape == (2, 2)
+
+    out = tmp_path / "eval"
+    res = _armtraj(
+        "rl",
+        "eval",
+        "--model",
+        str(run),
+        "--problems",
+        "hera-reach",
+        "--n",
+        "2",
+        "--seed",
+        "9",
+        "--out",
+        str(out),
+        cwd=tmp_path,
+    )
+    assert res.returncode in (0, 1), res.stderr  # 1: no rollout was feasible (untrained)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n"] == 2 and summary["env_verifier_disagreements"] == 0
+    for row in summary["tasks"]:
+        traj = Trajectory.load(out / f"{row['task']}.json")
+        problem = Problem.load(out / "problems" / f"{row['task']}.json")
+        assert traj.method == "rl" and traj.status in ("ok", "failed")
+        assert len(traj.tau) == len(traj.t) - 1 >= 1
+        np.testing.assert_allclose(np.diff(traj.t), 0.01)
+        assert np.all(np.abs(traj.tau) <= np.asarray(problem.arm.torque_limit) + 1e-12)
+        report = verify(problem, traj)
+        assert report.feasible == row["feasible"] == (traj.status == "ok")
+        assert traj.extra["verify"]["feasible"] == report.feasible
+
+    # Resume continues from the latest checkpoint instead of starting over.
+    res = _armtraj(
+        "rl",
+        "train",
+        "--algo",
+        "sac",
+        "--steps",
+        "300",
+        "--out",
+        str(run),
+        "--seed",
+        "3",
+        "--resume",
+        *TINY,
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout.strip().splitlines()[-1])["steps_done"] == 300
+
+
+@pytest.mark.parametrize(
+    ("algo", "extra"),
+    [
+        pytest.param(
+            "td3",
+            ["--set", "td3.learning_starts=50", "--set", "td3.buffer_size=500"],
+            marks=pytest.mark.slow,
+        ),
+        (
+            "ppo",
+            ["--set", "ppo.n_steps=64", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1"],
+        ),
+    ],
+)
+def test_other_algorithms_train(tmp_path, algo, extra):
+    run = tmp_path / algo
+    res = _armtraj(
+        "rl",
+        "train",
+        "--algo",
+        algo,
+        "--steps",
+        "128",
+        "--out",
+        str(run),
+        "--distribution",
+        str(Path(__file__).parents[1] / "envs" / "hera-free.yaml"),
+        "--set",
+        "train.eval_freq=64",
+        "--set",
+        "train.eval_episodes=1",
+        *extra,
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    assert (run / "model.zip").exists() and (run / "best_model.zip").exists()
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["distribution_spec"]["circle_count"] == [0, 0]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["rl", "train", "--algo", "sac", "--steps", "10", "--out", "x", "--set", "nope=1"],
+        ["rl", "train", "--algo", "sac", "--steps", "10", "--out", "x", "--set", "env.dt=-1"],
+        ["rl", "train", "--algo", "sac", "--steps", "10", "--out", "x", "--distribution", "mars"],
+        ["rl", "eval", "--model", "missing-run", "--problems", "hera-reach", "--out", "y"],
+    ],
+)
+def test_bad_input_is_one_line_exit_2(tmp_path, args):
+    res = _armtraj(*args, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
