@@ -113,7 +113,9 @@ class TaskSolver:
 
         self.job = job
         self.distribution = TaskDistribution.from_dict(job.distribution)
-        self.ocp_config = OCPConfig(**job.ocp)
+        # JSON turned any tuple field into a list; the OCP cache needs hashable configs
+        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in job.ocp.items()}
+        self.ocp_config = OCPConfig(**fields)
 
     def record(self, index: int) -> dict[str, Any]:
         """The record of task ``index``; never raises for a solver or task failure."""
