@@ -1,0 +1,43 @@
+"""A 3-link arm (preset `planar3`) planned around circles and the body, verified feasible."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from armtraj.exact import solve
+from armtraj.problem import Problem
+from armtraj.verify import verify
+
+BASE = {
+    "schema": "armtraj.problem/1",
+    "arm": "planar3",
+    "start": [2.356, 0.0, 0.0],
+    "goal": [1.2, 0.6, -0.4],
+    "body": "hera",
+    "clearance": 0.005,
+}
+
+
+def _solve_and_verify(circles: list[list[float]], starts: int):
+    problem = Problem.from_dict({**BASE, "circles": circles})
+    traj = solve(problem, starts=starts)
+    report = verify(problem, traj)
+    return problem, traj, report
+
+
+def test_three_link_with_circle_is_solved_and_verified():
+    # The circle sits just above the obstacle-free tool path: the arm must bend around it.
+    problem, traj, report = _solve_and_verify([[-0.06, 0.365, 0.02]], starts=1)
+    assert traj.status == "ok", traj.message
+    assert traj.q.shape[1] == 3 and traj.tau.shape == (traj.n_intervals, 3)
+    assert report.feasible, report.reason
+    assert 0 <= report.circle_gap < problem.clearance + 1e-3  # it grazes the circle
+    np.testing.assert_allclose(traj.q[-1], problem.goal, atol=1e-3)
+
+
+@pytest.mark.slow
+def test_three_link_two_circles_multistart():
+    problem, traj, report = _solve_and_verify([[0.12, 0.25, 0.02], [-0.2, 0.28, 0.02]], starts=2)
+    assert traj.status == "ok" and report.feasible, report.reason
+    assert report.circle_gap >= 0
