@@ -32,14 +32,18 @@ def draw_scene(ax, problem: Problem, *, goal: bool = True) -> None:
         ax.fill_between(x, y, y.min() - 0.05, color="#f2c94c", alpha=0.5, lw=0)
         ax.plot(x, y, color="#b8860b", lw=1.5, label="body")
     for i, (cx, cy, r) in enumerate(problem.circles):
-        ax.add_patch(Circle((cx, cy), r, color="#27ae60", alpha=0.8, label="circle" if i == 0 else None))
+        label = "circle" if i == 0 else None
+        ax.add_patch(Circle((cx, cy), r, color="#27ae60", alpha=0.8, label=label))
         ax.add_patch(Circle((cx, cy), r + problem.clearance, fill=False, ls=":", color="#27ae60"))
     if goal:
         g = joint_positions_np(problem.arm, np.asarray(problem.goal))
         ax.plot(g[:, 0], g[:, 1], "--", color="0.4", lw=1, label="goal")
     ax.plot(0, 0, "ks", ms=6)
     ax.set_aspect("equal")
-    ax.set_xlim(-reach - 0.03, reach + 0.03)
+    lo, hi = -reach - 0.03, reach + 0.03
+    if problem.body is not None:  # show the whole profile, not just the arm's reach
+        lo, hi = min(lo, problem.body.x_range[0] - 0.01), max(hi, problem.body.x_range[1] + 0.01)
+    ax.set_xlim(lo, hi)
     ax.set_ylim(-0.1, reach + 0.03)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
