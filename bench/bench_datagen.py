@@ -113,7 +113,7 @@ def main() -> None:
     )
     print(
         f"{'run':<22}{'tasks/s overall':>16}{'tasks/s steady':>16}{'driver MB':>11}"
-        f"{'worker MB':>11}"
+        f"{'worker MB':>11}{'CPU s/task':>12}"
     )
     for name, r in (
         (f"1 worker, N={args.n}", one),
@@ -123,6 +123,7 @@ def main() -> None:
         print(
             f"{name:<22}{r['overall_tasks_per_s']:>16.3f}{r['steady_tasks_per_s']:>16.3f}"
             f"{r['driver_peak_mb']:>11.1f}{r['worker_peak_mb']:>11.1f}"
+            f"{r['worker_cpu_s_per_task']:>12.2f}"
         )
     speedup = {
         "overall": two["overall_tasks_per_s"] / one["overall_tasks_per_s"],
