@@ -270,3 +270,17 @@ def test_hanging_worker_is_stopped_and_recorded(dist, tmp_path):
     assert rec["status"] == "failed" and rec["message"].startswith("time limit")
     assert traj is None and rec["task"] is not None  # the task is still there to rebuild
     assert load_record(out, 1)[2]["status"] == "ok"  # the next task ran on a fresh worker
+
+
+def test_splits_are_a_stable_hash_partition():
+    from armtraj.datagen import SplitConfig, split_of
+
+    names = [split_of(i) for i in range(20_000)]
+    assert names == [split_of(i) for i in range(20_000)]  # a pure function of the index
+    share = {s: names.count(s) / len(names) for s in ("train", "val", "test")}
+    assert abs(share["train"] - 0.8) < 0.01 and abs(share["val"] - 0.1) < 0.01
+    other = [split_of(i, SplitConfig(salt="other")) for i in range(2_000)]
+    assert other != names[:2_000]  # the salt reshuffles the assignment as a whole
+    assert {split_of(i, SplitConfig(train=1.0, val=0.0)) for i in range(100)} == {"train"}
+    with pytest.raises(ValueError, match="train \\+ val <= 1"):
+        SplitConfig(train=0.9, val=0.2)
