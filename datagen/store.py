@@ -110,6 +110,7 @@ def open_for_job(root: str | Path, job: JobConfig) -> dict[str, Any]:
                 f"{root} holds a dataset made with a different config (differs in: "
                 f"{', '.join(diff)}); use another --out or the original settings"
             )
+        (root / SHARDS).mkdir(exist_ok=True)  # every shard removed by hand: solve them all
         return meta
     if root.exists() and any(root.iterdir()):
         raise StoreError(f"{root}: exists, is not empty and is not an armtraj dataset")
