@@ -284,3 +284,31 @@ def test_splits_are_a_stable_hash_partition():
     assert {split_of(i, SplitConfig(train=1.0, val=0.0)) for i in range(100)} == {"train"}
     with pytest.raises(ValueError, match="train \\+ val <= 1"):
         SplitConfig(train=0.9, val=0.2)
+
+
+@pytest.mark.slow
+def test_ray_address_of_a_running_cluster(dist, reference, tmp_path):
+    """--address joins a cluster the job did not start, and leaves it running."""
+    head_py = tmp_path / "head.py"
+    head_py.write_text(
+        "import sys, ray\n"
+        "ctx = ray.init(num_cpus=2, include_dashboard=False)\n"
+        "print(ctx.address_info['gcs_address'], flush=True)\n"
+        "sys.stdin.read()\n"
+        "print(ray.is_initialized(), flush=True)\n"
+        "ray.shutdown()\n"
+    )
+    head = subprocess.Popen(
+        [sys.executable, str(head_py)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        address = head.stdout.readline().strip()
+        out = tmp_path / "ds"
+        proc = armtraj(*datagen_args(dist, out, "--backend", "ray", "--address", address))
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert "Connecting to existing Ray cluster" in proc.stderr
+        assert info(out)["digest"] == reference[1]["digest"]
+    finally:
+        head.stdin.close()
+        assert head.stdout.readline().strip() == "True"  # the cluster outlived the job
+        head.wait(timeout=60)
