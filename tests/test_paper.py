@@ -85,14 +85,13 @@ def test_obstacles_of_cases_2_to_4_are_active(reproduced, case):
 
     out, _ = reproduced
     rows = {r["case"]: r for r in json.loads((out / "table.json").read_text())}
-    if True:
-        problem = load_case(case)
-        for i in range(len(problem.circles)):
-            d = problem.to_dict()
-            del d["circles"][i]
-            without = solve(Problem.from_dict(d), starts=4)
-            assert without.status == "ok"
-            assert rows[case]["t_f"] > without.t_f * 1.001, (case, i, without.t_f)
+    problem = load_case(case)
+    for i in range(len(problem.circles)):
+        d = problem.to_dict()
+        del d["circles"][i]
+        without = solve(Problem.from_dict(d), starts=4)
+        assert without.status == "ok"
+        assert rows[case]["t_f"] > without.t_f * 1.001, (case, i, without.t_f)
 
 
 def test_case1_object_is_not_in_the_way(reproduced):
