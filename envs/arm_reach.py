@@ -36,26 +36,39 @@ class RewardConfig:
     """Reward terms of `ArmReach-v0` (see the env docstring for the formula)."""
 
     time_penalty: float = 0.1  #: cost per step: the minimum-time objective
+    distance_weight: float = 0.5  #: cost per step per rad of max|q - goal|: a dense pull
     shaping_weight: float = 1.0  #: weight of the potential-based shaping term
     success_bonus: float = 10.0  #: paid once when the terminal tolerances are met
-    failure_penalty: float = 30.0  #: paid once on collision or a speed-limit violation
+    failure_penalty: float = 10.0  #: paid on collision or speed violation, beyond the
+    #: time and distance costs of the rest of the horizon
 
     def __post_init__(self) -> None:
-        for name in ("time_penalty", "shaping_weight", "success_bonus", "failure_penalty"):
+        for name in (
+            "time_penalty",
+            "distance_weight",
+            "shaping_weight",
+            "success_bonus",
+            "failure_penalty",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"RewardConfig.{name}: must be finite and >= 0, got {value}")
+
+
+#: Goal distance (rad) below which the speed enters the potential: stop near the goal only.
+_SPEED_GATE = 0.05
 
 
 def potential(q: np.ndarray, qd: np.ndarray, goal: np.ndarray) -> float:
     """Shaping potential: minus the log-distance to the success box, in tolerance units.
 
     Logarithms keep a gradient at every scale, from a radian away down to the 1e-3 rad and
-    1e-2 rad/s tolerances, where a linear distance would be flat.
+    1e-2 rad/s tolerances, where a linear distance would be flat. The speed term is gated by
+    ``exp(-max|q - goal| / 0.05)``, so cruising far from the goal is not penalised.
     """
-    e_q = float(np.max(np.abs(q - goal))) / GOAL_Q_TOL
+    e = float(np.max(np.abs(q - goal)))
     e_qd = float(np.max(np.abs(qd))) / GOAL_QD_TOL
-    return -(math.log1p(e_q) + math.log1p(e_qd))
+    return -(math.log1p(e / GOAL_Q_TOL) + math.exp(-e / _SPEED_GATE) * math.log1p(e_qd))
 
 
 class ArmReachEnv(gym.Env):
@@ -103,13 +116,16 @@ class ArmReachEnv(gym.Env):
 
     ## Rewards
 
-    ``r = -time_penalty + shaping_weight * (phi(s') - phi(s)) + success_bonus * success
-    - failure_penalty * failure`` with ``phi = -(log1p(max|q - goal| / 1e-3) +
-    log1p(max|qd| / 1e-2))``. The shaping is potential-based, so it telescopes to
-    ``phi(s_T) - phi(s_0)``: it rewards ending near the goal at rest and leaves the
-    minimum-time objective intact (``phi(s_T)`` is not zeroed at failures, so a crash does not
-    collect the potential of the goal). The failure penalty exceeds what the time penalty could
-    cost over a whole episode's horizon of a few seconds, so crashing never pays.
+    ``r = -time_penalty - distance_weight * max|q' - goal| + shaping_weight * (phi(s') - phi(s))
+    + success_bonus * success - failure_penalty * failure`` with ``phi = -(log1p(e / 1e-3) +
+    exp(-e / 0.05) log1p(max|qd| / 1e-2))``, ``e = max|q - goal|``. The time penalty is the
+    minimum-time objective; the distance cost (the integral of the error, which also falls
+    fastest on the fastest motion) gives a dense pull from afar. The shaping is potential-based,
+    so it telescopes to ``phi(s_T) - phi(s_0)``: it rewards ending near the goal at rest, with
+    a gradient down to the tolerances, and leaves the objective intact (``phi(s_T)`` is not
+    zeroed at failures, so a crash does not collect the potential of the goal). A failure costs
+    ``failure_penalty`` plus the time and distance costs of staying at the crash state until
+    the time limit, so crashing never beats waiting out the episode.
 
     ## Starting State
 
@@ -133,11 +149,12 @@ class ArmReachEnv(gym.Env):
     ## Arguments
 
     ``gymnasium.make("armtraj/ArmReach-v0", distribution="hera-reach", dt=0.01, substeps=20,
-    max_circles=3, reward=None, action_mode="torque", render_mode=None)``. ``distribution`` is
-    a built-in name or a distribution file (``get_distribution``); ``reward`` a
-    :class:`RewardConfig` or its dict. ``dt = 0.01`` s is about 1/30 of a typical optimal
-    motion, fine enough to lose at most a few percent of t_f to the control grid, coarse enough
-    that an episode is 20-60 decisions long.
+    max_circles=3, reward=None, action_mode="torque", horizon_steps=200, render_mode=None)``.
+    ``distribution`` is a built-in name or a distribution file (``get_distribution``);
+    ``reward`` a :class:`RewardConfig` or its dict; ``horizon_steps`` the time limit that a
+    failure is charged up to (pass the ``max_episode_steps`` you use). ``dt = 0.01`` s is
+    about 1/30 of a typical optimal motion, fine enough to lose at most a few percent of t_f
+    to the control grid, coarse enough that an episode is 20-60 decisions long.
 
     ## Version History
 
@@ -154,6 +171,7 @@ class ArmReachEnv(gym.Env):
         max_circles: int = 3,
         reward: RewardConfig | dict | None = None,
         action_mode: str = "torque",
+        horizon_steps: int = 200,
         render_mode: str | None = None,
     ) -> None:
         from armtraj.datagen.distributions import get_distribution
@@ -176,6 +194,9 @@ class ArmReachEnv(gym.Env):
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode: expected one of {ACTION_MODES}, got {action_mode!r}")
         self.action_mode = action_mode
+        # The TimeLimit wrapper's horizon, which the unwrapped env cannot see: failures are
+        # charged the costs of the steps left until it.
+        self.horizon_steps = int(horizon_steps)
         self.render_mode = render_mode
         self.n = self.distribution.sample(seed=0, index=0).arm.n
 
@@ -301,11 +322,19 @@ class ArmReachEnv(gym.Env):
         body = None if p.body is None else body_gaps(p.arm, states[:, :n], p.body).min(axis=-1)
         outcome = self._judge(states, body)
         q, qd = self._x[:n], self._x[n:]
-        reward = -cfg.time_penalty + cfg.shaping_weight * (potential(q, qd, goal) - phi0)
+        reward = (
+            -cfg.time_penalty
+            - cfg.distance_weight * float(np.max(np.abs(q - goal)))
+            + cfg.shaping_weight * (potential(q, qd, goal) - phi0)
+        )
         if outcome == "success":
             reward += cfg.success_bonus
         elif outcome != "running":
-            reward -= cfg.failure_penalty
+            # As if stuck at the crash for the rest of the horizon, plus the penalty: a crash
+            # never beats waiting out the time limit.
+            left = max(self.horizon_steps - self._steps, 0)
+            stuck = cfg.time_penalty + cfg.distance_weight * float(np.max(np.abs(q - goal)))
+            reward -= cfg.failure_penalty + left * stuck
         obs = self._obs(None if body is None else float(body[-1]))
         return obs, float(reward), outcome != "running", False, self._info(outcome)
 

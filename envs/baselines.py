@@ -62,6 +62,7 @@ class EnvConfig:
             "max_circles": self.max_circles,
             "reward": dict(self.reward),
             "action_mode": self.action_mode,
+            "horizon_steps": self.max_episode_steps,
             "max_episode_steps": self.max_episode_steps,
         }
 

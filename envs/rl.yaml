@@ -9,9 +9,10 @@ env:
   action_mode: acceleration  # decoupled joints; "torque" is the env's default (see docs/rl.md)
   reward:
     time_penalty: 0.1
+    distance_weight: 0.5
     shaping_weight: 1.0
     success_bonus: 10.0
-    failure_penalty: 30.0
+    failure_penalty: 10.0
 
 train:
   n_envs: 1              # parallel environments (DummyVecEnv)
