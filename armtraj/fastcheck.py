@@ -1,0 +1,182 @@
+"""A fast feasibility check for the planner's millisecond budget, stricter than `verify`.
+
+Same physics and the same checks as the reference verifier, made cheap: the dynamics are
+integrated by one compiled CasADi function (fixed-step RK4, ``substeps`` per interval, about
+1e-9 accurate here), states between its nodes come from cubic Hermite interpolation on the
+reference's own 21-point-per-interval grid, the body profile is checked at densely sampled
+link points, and every threshold is tightened by a margin that covers those approximations.
+`bench/bench_fastcheck.py` measures on thousands of trajectories that it never passes one the
+reference rejects (DESIGN.md's condition for standing in for it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from armtraj.arm import MOUNT_RADIUS, Arm, joint_positions_np, tool_velocity_np
+from armtraj.geometry import circle_gaps
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
+from armtraj.verify import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL, TORQUE_RTOL
+
+
+@dataclass(frozen=True)
+class FastCheckConfig:
+    """Integration steps, check grid and safety margins of the fast check."""
+
+    substeps: int = 4  #: RK4 steps per interval
+    points_per_interval: int = 21  #: check points per interval, as the reference
+    body_samples: int = 33  #: sample points per link for the body profile
+    speed_margin: float = 2e-4  #: relative, taken off the reference's speed tolerance
+    gap_margin: float = 2e-4  #: metres, required beyond the reference's zero gap
+    body_margin: float = 6e-4  #: metres, covers the chord error between body samples
+    goal_margin: float = 0.8  #: fraction of the reference's terminal tolerances to allow
+
+
+@dataclass(frozen=True)
+class FastReport:
+    feasible: bool
+    reason: str
+    speed_ratio: float
+    circle_gap: float | None
+    body_gap: float | None
+    goal_q_error: float
+    goal_qd_error: float
+
+
+class FastChecker:
+    """Built once per arm and grid size; ``check`` takes about a millisecond or two."""
+
+    def __init__(self, arm: Arm, N: int, cfg: FastCheckConfig | None = None):
+        self.arm, self.N = arm, N
+        self.cfg = cfg or FastCheckConfig()
+        n, S = arm.n, self.cfg.substeps
+        model = arm.model
+        x0 = ca.SX.sym("x0", 2 * n)
+        tau = ca.SX.sym("tau", n)
+        h = ca.SX.sym("h")
+        x, nodes, slopes = x0, [], []
+        for _ in range(S):
+            k1 = model.ode(x, tau)
+            k2 = model.ode(x + h / 2 * k1, tau)
+            k3 = model.ode(x + h / 2 * k2, tau)
+            k4 = model.ode(x + h * k3, tau)
+            nodes.append(x)
+            slopes.append(k1)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        # Right-end slopes of each span use the interval's own torque (the torque jumps at knots).
+        right = slopes[1:] + [model.ode(x, tau)]
+        interval = ca.Function(
+            "interval", [x0, tau, h],
+            [x, ca.horzcat(*nodes), ca.horzcat(*slopes), ca.horzcat(*right)],
+        )
+        # The whole trajectory in one call: a fold over intervals.
+        X0 = ca.SX.sym("X0", 2 * n)
+        TAU = ca.SX.sym("TAU", n, N)
+        H = ca.SX.sym("H", N)
+        xs, all_nodes, all_left, all_right = X0, [], [], []
+        for k in range(N):
+            xs, nk, lk, rk = interval(xs, TAU[:, k], H[k] / S)
+            all_nodes.append(nk)
+            all_left.append(lk)
+            all_right.append(rk)
+        self._simulate = ca.Function(
+            "simulate", [X0, TAU, H],
+            [ca.horzcat(*all_nodes, xs), ca.horzcat(*all_left), ca.horzcat(*all_right)],
+        )
+
+    @cached_property
+    def _hermite(self) -> np.ndarray:
+        """Basis weights (4, P) for the check points inside one RK4 node span."""
+        S, P = self.cfg.substeps, self.cfg.points_per_interval
+        # check points per interval at fractions f in [0, 1]; node span j covers [j/S, (j+1)/S]
+        f = np.linspace(0.0, 1.0, P)
+        j = np.minimum((f * S).astype(int), S - 1)
+        s = f * S - j
+        h00 = 2 * s**3 - 3 * s**2 + 1
+        h10 = s**3 - 2 * s**2 + s
+        h01 = -2 * s**3 + 3 * s**2
+        h11 = s**3 - s**2
+        return j, np.stack([h00, h10, h01, h11])
+
+    def dense_states(self, problem: Problem, traj: Trajectory) -> np.ndarray:
+        """States on the reference's check grid: (N * P, 2n)."""
+        n, S = self.arm.n, self.cfg.substeps
+        x0 = np.concatenate([problem.start, np.zeros(n)])
+        dt = np.diff(traj.t)
+        nodes, left, right = (np.asarray(a).T for a in self._simulate(x0, traj.tau.T, dt))
+        j, w = self._hermite
+        k = np.arange(self.N)[:, None]
+        a = k * S + j[None, :]  # node index at the left of each check point, (N, P)
+        span = (dt / S)[:, None, None]
+        xa, xb = nodes[a], nodes[a + 1]
+        da, db = left[a] * span, right[a] * span
+        w = w[:, None, :, None]
+        dense = w[0] * xa + w[1] * da + w[2] * xb + w[3] * db
+        return dense.reshape(-1, 2 * n)
+
+    def check(self, problem: Problem, traj: Trajectory) -> FastReport:
+        cfg, arm, n = self.cfg, self.arm, self.arm.n
+        if traj.n_intervals != self.N or not np.all(np.isfinite(traj.tau)):
+            return FastReport(False, "not on the checker's grid", np.nan, None, None, np.nan, np.nan)
+        states = self.dense_states(problem, traj)
+        if not np.all(np.isfinite(states)):
+            return FastReport(False, "simulation diverged", np.nan, None, None, np.nan, np.nan)
+        q, qd = states[:, :n], states[:, n:]
+        fails = []
+        if np.max(np.abs(traj.tau) / np.asarray(arm.torque_limit)) > 1 + TORQUE_RTOL:
+            fails.append("torque")
+        speed = float(np.max(np.abs(qd) / np.asarray(arm.velocity_limit)))
+        if speed > 1 + SPEED_RTOL - cfg.speed_margin:
+            fails.append("speed")
+        if problem.tool_speed_limit is not None:
+            v = np.linalg.norm(tool_velocity_np(arm, q, qd), axis=-1).max()
+            if v / problem.tool_speed_limit > 1 + SPEED_RTOL - cfg.speed_margin:
+                fails.append("tool speed")
+        circle_gap = None
+        if problem.circles:
+            circle_gap = float(circle_gaps(arm, q, problem.circles_array).min())
+            if circle_gap < cfg.gap_margin:
+                fails.append("circle")
+        body_gap = None
+        if problem.body is not None:
+            body_gap = sampled_body_gap(arm, q, problem, cfg.body_samples)
+            if body_gap < cfg.body_margin:
+                fails.append("body")
+        if arm.joint_limits is not None:
+            lo, hi = np.asarray(arm.joint_limits).T
+            if np.min(np.minimum(q - lo, hi - q)) < 0:
+                fails.append("joint limits")
+        gq = float(np.max(np.abs(q[-1] - np.asarray(problem.goal))))
+        gqd = float(np.max(np.abs(qd[-1])))
+        if gq > cfg.goal_margin * GOAL_Q_TOL or gqd > cfg.goal_margin * GOAL_QD_TOL:
+            fails.append("goal")
+        return FastReport(not fails, ", ".join(fails), speed, circle_gap, body_gap, gq, gqd)
+
+
+def sampled_body_gap(arm: Arm, q: np.ndarray, problem: Problem, samples: int) -> float:
+    """Min height over the body profile of points sampled along every link (mount exempt)."""
+    body = problem.body
+    p = joint_positions_np(arm, q)  # (T, n+1, 2)
+    a, b = p[:, :-1].copy(), p[:, 1:]
+    a[:, 0] = (b[:, 0] - a[:, 0]) / arm.lengths[0] * MOUNT_RADIUS
+    s = np.linspace(0.0, 1.0, samples)[:, None]
+    pts = a[:, :, None, :] + s * (b - a)[:, :, None, :]  # (T, n, S, 2)
+    lo, hi = body.x_range
+    # Also the exact points where each link crosses the ends of the profile's range.
+    dx = (b - a)[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_edge = np.stack([(lo - a[..., 0]) / dx, (hi - a[..., 0]) / dx], axis=-1)
+    s_edge = np.where(np.isfinite(s_edge), np.clip(s_edge, 0.0, 1.0), 0.0)
+    edge = a[:, :, None, :] + s_edge[..., None] * (b - a)[:, :, None, :]
+    pts = np.concatenate([pts, edge], axis=2)
+    x, y = pts[..., 0], pts[..., 1]
+    inside = (x >= lo - 1e-12) & (x <= hi + 1e-12)
+    x = np.clip(x, lo, hi)
+    if not inside.any():
+        return float("inf")
+    return float(np.min((y - body.height(x))[inside]))

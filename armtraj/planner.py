@@ -1,0 +1,284 @@
+"""The learned planner: predict, project or refine, check, and fall back to the exact solver.
+
+``plan(problem, mode)``:
+
+1. **predict**: the network maps the task to a trajectory on the OCP grid (one forward pass).
+2. **raw** returns the prediction as it is (the network's own trajectory, t_f and torques).
+   **project** makes it dynamically exact: a Gauss-Newton projection (minimum-norm steps onto
+   the collocation equations and boundary conditions, t_f fixed at the prediction stretched by
+   ``project_stretch``), torques clipped to their limits. **refine** warm-starts the exact OCP
+   (a solver built once per structure and reused) from the projected prediction and runs at
+   most ``refine_iterations`` IPOPT iterations.
+3. **check**: the fast checker (`armtraj.fastcheck`), stricter than the reference verifier.
+4. **fall back**: a candidate that fails the check is replaced by the exact multi-start
+   solution (``method: fallback-exact``), which is itself verified.
+
+Every returned trajectory records its stages' wall times in ``extra["stages"]`` and whether
+the fallback was used in ``extra["fallback"]``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from armtraj.fastcheck import FastChecker
+from armtraj.ocp import Guess, MinTimeOCP, OCPConfig, Structure
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
+
+MODES = ("raw", "project", "refine")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """How the planner turns a prediction into a checked trajectory."""
+
+    refine_iterations: int = 40  #: IPOPT iteration cap in refine mode
+    project_iterations: int = 3  #: Gauss-Newton steps in projection
+    project_stretch: float = 1.003  #: t_f stretch before projection: margin on speed limits
+    fallback_starts: int = 4  #: multi-start count of the exact fallback
+    fallback: bool = True  #: fall back to the exact solver when the check fails
+
+    def __post_init__(self) -> None:
+        if self.refine_iterations < 1 or self.project_iterations < 0 or self.fallback_starts < 1:
+            raise ValueError("PlannerConfig: iteration caps and fallback_starts must be positive")
+        if not 1.0 <= self.project_stretch < 1.2:
+            raise ValueError("PlannerConfig.project_stretch: must be in [1, 1.2)")
+
+
+def shipped_model_path() -> Path:
+    return Path(str(resources.files("armtraj") / "shipped"))
+
+
+class Planner:
+    """A loaded model with its solvers and checkers, built once and reused for every task."""
+
+    def __init__(self, model: str | Path | Any | None = None, config: PlannerConfig | None = None):
+        import torch
+
+        from armtraj.models.checkpoint import LoadedModel, load_model
+
+        self.config = config or PlannerConfig()
+        if isinstance(model, LoadedModel):
+            self.model = model
+        else:
+            self.model = load_model(shipped_model_path() if model is None else model)
+        self.torch = torch
+        self.param = self.model.param
+        self.ocp_config = OCPConfig(N=self.param.N)
+        self._ocps: dict[Structure, MinTimeOCP] = {}
+        self._checkers: dict[Any, FastChecker] = {}
+        self._projectors: dict[Structure, _Projector] = {}
+
+    # -- building blocks, cached per structure ---------------------------------------------
+    def _ocp(self, problem: Problem) -> MinTimeOCP:
+        key = Structure.of(problem)
+        if key not in self._ocps:
+            self._ocps[key] = MinTimeOCP(
+                key, self.ocp_config, max_iter=self.config.refine_iterations
+            )
+        return self._ocps[key]
+
+    def _checker(self, problem: Problem) -> FastChecker:
+        key = replace(problem.arm, joint_limits=None)
+        if key not in self._checkers:
+            self._checkers[key] = FastChecker(problem.arm, self.param.N)
+        return self._checkers[key]
+
+    def _projector(self, problem: Problem) -> _Projector:
+        key = Structure.of(problem)
+        if key not in self._projectors:
+            self._projectors[key] = _Projector(self._ocp(problem))
+        return self._projectors[key]
+
+    # -- stages -----------------------------------------------------------------------------
+    def predict(self, problems: list[Problem]) -> list[Guess]:
+        """Decoded network predictions for a batch of tasks (one forward pass)."""
+        from armtraj.models.network import circle_features, task_features
+
+        torch = self.torch
+        C = self.model.net.cfg.max_circles
+        n = self.param.n
+        for p in problems:
+            if p.arm.n != n:
+                raise ValueError(f"the model is for {n}-joint arms, the task has {p.arm.n}")
+            if len(p.circles) > C:
+                raise ValueError(f"the model takes at most {C} circles, the task has {len(p.circles)}")
+        start = np.array([p.start for p in problems])
+        goal = np.array([p.goal for p in problems])
+        circles = np.zeros((len(problems), C, 3))
+        mask = np.zeros((len(problems), C), bool)
+        for i, p in enumerate(problems):
+            circles[i, : len(p.circles)] = p.circles_array
+            mask[i, : len(p.circles)] = True
+        with torch.no_grad():
+            y = self.model.net.predict(
+                torch.as_tensor(task_features(start, goal), dtype=torch.float32),
+                torch.as_tensor(circle_features(circles), dtype=torch.float32),
+                torch.as_tensor(mask),
+            ).numpy().astype(float)
+        return [
+            self.param.decode(y[i], p.start, p.goal, np.asarray(p.arm.velocity_limit),
+                              np.asarray(p.arm.torque_limit), p.arm.model)
+            for i, p in enumerate(problems)
+        ]
+
+    def plan(self, problem: Problem, mode: str = "refine") -> Trajectory:
+        """Plan one task (see the module docstring for the stages)."""
+        return self.plan_batch([problem], mode)[0]
+
+    def plan_batch(self, problems: list[Problem], mode: str = "refine") -> list[Trajectory]:
+        """Plan many tasks: one batched prediction, then each task's solve and check."""
+        if mode not in MODES:
+            raise ValueError(f"mode: one of {MODES}, got {mode!r}")
+        began = time.perf_counter()
+        guesses = self.predict(problems)
+        predict_each = (time.perf_counter() - began) / max(len(problems), 1)
+        return [self._finish(p, g, mode, predict_each) for p, g in zip(problems, guesses, strict=True)]
+
+    def _finish(self, problem: Problem, guess: Guess, mode: str, predict_s: float) -> Trajectory:
+        stages: dict[str, float] = {"predict_s": predict_s}
+        t0 = time.perf_counter()
+        iterations = 0
+        if mode == "raw":
+            cand = _trajectory(guess, "raw")
+        else:
+            projected = self._projector(problem).project(problem, guess, self.config)
+            stages["project_s"] = time.perf_counter() - t0
+            cand = _trajectory(projected, "projected")
+            if mode == "refine":
+                t1 = time.perf_counter()
+                cand = self._ocp(problem).solve(problem, projected)
+                iterations = cand.iterations
+                cand.method = "refined"
+                stages["refine_s"] = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        report = self._checker(problem).check(problem, cand) if cand.n_intervals else None
+        stages["check_s"] = time.perf_counter() - t2
+        passed = report is not None and report.feasible
+        if mode == "refine" and cand.status != "ok" and passed:
+            cand.status = "ok"  # the iteration cap ended IPOPT, but the iterate is feasible
+        cand.extra = {k: v for k, v in cand.extra.items() if not k.startswith("_")}
+        cand.extra["check"] = None if report is None else {
+            "feasible": report.feasible, "reason": report.reason,
+            "speed_ratio": report.speed_ratio, "circle_gap": report.circle_gap,
+            "body_gap": report.body_gap, "goal_q_error": report.goal_q_error,
+            "goal_qd_error": report.goal_qd_error,
+        }
+        if passed or not self.config.fallback:
+            cand.status = "ok" if passed else "failed"
+            cand.solve_time_s = sum(stages.values())
+            cand.iterations = iterations
+            cand.extra.update({"stages": stages, "fallback": False})
+            return cand
+        from armtraj.exact import solve
+
+        t3 = time.perf_counter()
+        exact = solve(problem, starts=self.config.fallback_starts, config=self.ocp_config)
+        stages["fallback_s"] = time.perf_counter() - t3
+        exact.method = "fallback-exact"
+        exact.iterations += iterations
+        exact.solve_time_s = sum(stages.values())
+        exact.extra.update({"stages": stages, "fallback": True,
+                            "rejected": {"method": cand.method, "check": cand.extra["check"]}})
+        return exact
+
+
+def _trajectory(guess: Guess, method: str) -> Trajectory:
+    N = len(guess.tau)
+    return Trajectory(
+        t=np.linspace(0.0, guess.t_f, N + 1), q=guess.q, qd=guess.qd, tau=guess.tau,
+        status="ok", method=method,
+    )
+
+
+class _Projector:
+    """Gauss-Newton projection of a guess onto the OCP's collocation equations.
+
+    Unknowns are the node states and torques (t_f fixed); start and goal states are pinned.
+    Each step is the minimum-norm correction ``dw = -J^T (J J^T)^-1 c(w)``.
+    """
+
+    def __init__(self, ocp: MinTimeOCP):
+        import casadi as ca
+        from scipy.sparse import identity
+
+        self.ocp = ocp
+        n, N, K = ocp.n, ocp.N, ocp.K
+        X = ca.SX.sym("X", 2 * n, K + 1)
+        U = ca.SX.sym("U", n, N)
+        T = ca.SX.sym("T")
+        inner = [k * ocp.M + j for k in range(N) for j in range(1, ocp.M)]
+        residual = ca.vec(ocp._collocation.map(N)(
+            X[:, 0 : K : ocp.M], X[:, inner], X[:, ocp.M :: ocp.M], U, ca.repmat(T / N, 1, N)
+        ))
+        # Free unknowns: all node states but the first and last, and the torques.
+        free = ca.vertcat(ca.vec(X[:, 1:K]), ca.vec(U))
+        jac = ca.jacobian(residual, free)
+        self._f = ca.Function("proj", [X, U, T], [residual, jac])
+        self._residual = ca.Function("residual", [X, U, T], [residual])
+        self._ridge = 1e-12 * identity(jac.size1(), format="csc")
+        sp = jac.sparsity()  # fixed pattern: scipy matrices are made from the nonzeros alone
+        self._pattern = (np.asarray(sp.row()), np.asarray(sp.colind()), (sp.size1(), sp.size2()))
+        self.n_free_x = 2 * n * (K - 1)
+
+    def project(self, problem: Problem, guess: Guess, cfg: PlannerConfig) -> Guess:
+        from scipy.sparse import csc_matrix
+        from scipy.sparse.linalg import splu
+
+        ocp, n = self.ocp, self.ocp.n
+        tau_max = np.asarray(problem.arm.torque_limit)
+        t_f = guess.t_f * cfg.project_stretch
+        q, qd = guess.q, guess.qd / cfg.project_stretch
+        X = ocp.nodes_from_knots(q, qd).T  # (2n, K+1)
+        X[:, 0] = np.concatenate([problem.start, np.zeros(n)])
+        X[:, -1] = np.concatenate([problem.goal, np.zeros(n)])
+        U = np.clip(guess.tau / tau_max, -1, 1).T
+        lu = J = None
+        for _ in range(cfg.project_iterations):
+            if lu is None:  # chord method: one Jacobian and one factorisation per projection
+                r, jac = self._f(X, U, t_f)
+                rows, colind, shape = self._pattern
+                J = csc_matrix((np.asarray(jac.nonzeros()), rows, colind), shape=shape)
+                lu = splu(csc_matrix(J @ J.T) + self._ridge)
+            else:
+                r = self._residual(X, U, t_f)
+            step = J.T @ lu.solve(np.asarray(r).ravel())
+            X[:, 1:-1] -= step[: self.n_free_x].reshape(X.shape[1] - 2, 2 * n).T
+            U = np.clip(U - step[self.n_free_x :].reshape(U.shape[1], n).T, -1, 1)
+        knots = X[:, :: ocp.M].T
+        return Guess(t_f, knots[:, :n], knots[:, n:], U.T * tau_max)
+
+
+def load_planner(model: str | Path | None = None, config: PlannerConfig | None = None) -> Planner:
+    """A planner for ``model`` (a run or checkpoint folder; None: the shipped model)."""
+    return Planner(model, config)
+
+
+@lru_cache(maxsize=4)
+def _cached_planner(model: str | None) -> Planner:
+    # `plan(problem)` called in a loop must not reload the model or rebuild its solvers.
+    return Planner(model)
+
+
+def plan(problem: Problem, model: str | Path | Planner | None = None, mode: str = "refine") -> Trajectory:
+    """Plan one task with the learned planner (``model=None``: the shipped model)."""
+    planner = model if isinstance(model, Planner) else _cached_planner(_key(model))
+    return planner.plan(problem, mode)
+
+
+def plan_batch(problems: list[Problem], model: str | Path | Planner | None = None,
+               mode: str = "refine") -> list[Trajectory]:
+    planner = model if isinstance(model, Planner) else _cached_planner(_key(model))
+    return planner.plan_batch(problems, mode)
+
+
+def _key(model: str | Path | None) -> str | None:
+    return None if model is None else str(Path(model).resolve())

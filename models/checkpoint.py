@@ -1,0 +1,67 @@
+"""Checkpoints as data: ``model.safetensors`` (weights and normalisation) + ``model.json``.
+
+Never a pickled module: the JSON holds the network config, the parameterisation, the OCP grid
+it was trained for and the armtraj/torch versions; loading rebuilds the module from them.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from armtraj.models.network import NetConfig, TrajectoryNet
+from armtraj.models.parameterisation import Parameterisation
+
+WEIGHTS, META = "model.safetensors", "model.json"
+FORMAT = "armtraj.model/1"
+
+
+@dataclass
+class LoadedModel:
+    net: TrajectoryNet
+    param: Parameterisation
+    meta: dict[str, Any]
+
+
+def save_model(directory: str | Path, net: TrajectoryNet, param: Parameterisation, **meta: Any) -> Path:
+    from armtraj import __version__
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().contiguous() for k, v in net.state_dict().items()}
+    save_file(state, directory / (WEIGHTS + ".tmp"))
+    (directory / (WEIGHTS + ".tmp")).replace(directory / WEIGHTS)
+    info = {
+        "format": FORMAT,
+        "net": net.cfg.to_dict(),
+        "parameterisation": asdict(param),
+        "armtraj_version": __version__,
+        "torch_version": torch.__version__,
+        **meta,
+    }
+    (directory / META).write_text(json.dumps(info, indent=2) + "\n")
+    return directory
+
+
+def load_model(directory: str | Path) -> LoadedModel:
+    """Rebuild a model from a run folder or checkpoint folder (one holding model.json)."""
+    from armtraj.problem import ProblemError
+
+    directory = Path(directory)
+    if (directory / "checkpoint" / META).exists():
+        directory = directory / "checkpoint"
+    meta_path, weights_path = directory / META, directory / WEIGHTS
+    if not meta_path.exists() or not weights_path.exists():
+        raise ProblemError(f"model {directory}: no {META} and {WEIGHTS} there")
+    meta = json.loads(meta_path.read_text())
+    if meta.get("format") != FORMAT:
+        raise ProblemError(f"model {directory}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    net = TrajectoryNet(NetConfig(**meta["net"]))
+    net.load_state_dict(load_file(weights_path))
+    net.eval()
+    return LoadedModel(net, Parameterisation(**meta["parameterisation"]), meta)

@@ -1,0 +1,46 @@
+"""`armtraj train --data DIR --out RUN [--config FILE] [key=value ...]`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+from armtraj.cli import EXIT_OK, UsageError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train the trajectory network on a dataset")
+    p.add_argument("--data", required=True, help="dataset folder (armtraj datagen output)")
+    p.add_argument("--out", required=True, help="run folder (resumed if it exists)")
+    p.add_argument("--config", help="YAML or JSON file with TrainConfig fields")
+    p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. epochs=50")
+    p.set_defaults(handler=_train)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from armtraj.train.loop import TrainConfig, train
+
+    base: dict = {}
+    if args.config:
+        path = Path(args.config)
+        if not path.exists():
+            raise UsageError(f"--config: {path} does not exist")
+        import yaml
+
+        base = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(base, dict):
+            raise UsageError(f"--config: {path} must hold a mapping")
+    if not Path(args.data, "zarr.json").exists():
+        raise UsageError(f"--data: {args.data} is not a dataset folder")
+    base["data"] = args.data
+    try:
+        cfg = TrainConfig.from_overrides(base, args.overrides)
+        command = "armtraj " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        final = train(cfg, args.out, command=command)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    print(json.dumps(final))
+    return EXIT_OK
