@@ -27,15 +27,15 @@ _EXPORTS = {
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
 
-if TYPE_CHECKING:
-    from armtraj.arm import Arm
-    from armtraj.exact import solve
-    from armtraj.geometry import Body
-    from armtraj.ocp import OCPConfig
-    from armtraj.planner import plan, plan_batch
-    from armtraj.problem import Problem, ProblemError
-    from armtraj.trajectory import Trajectory
-    from armtraj.verify import VerifyReport, verify
+if TYPE_CHECKING:  # names for type checkers and IDEs; imported lazily at run time
+    from armtraj.arm import Arm  # noqa: F401
+    from armtraj.exact import solve  # noqa: F401
+    from armtraj.geometry import Body  # noqa: F401
+    from armtraj.ocp import OCPConfig  # noqa: F401
+    from armtraj.planner import plan, plan_batch  # noqa: F401
+    from armtraj.problem import Problem, ProblemError  # noqa: F401
+    from armtraj.trajectory import Trajectory  # noqa: F401
+    from armtraj.verify import VerifyReport, verify  # noqa: F401
 
 
 def __getattr__(name: str) -> Any:

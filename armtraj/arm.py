@@ -152,9 +152,7 @@ class ArmModel:
         self.mass_matrix = ca.Function("H", [q], [H], ["q"], ["H"])
         self.coriolis = ca.Function("C", [q, qd], [C], ["q", "qd"], ["C"])
         self.gravity = ca.Function("G", [q], [G], ["q"], ["G"])
-        self.forward_dynamics = ca.Function(
-            "qdd", [q, qd, tau], [qdd], ["q", "qd", "tau"], ["qdd"]
-        )
+        self.forward_dynamics = ca.Function("qdd", [q, qd, tau], [qdd], ["q", "qd", "tau"], ["qdd"])
         qdd_sym = ca.SX.sym("qdd", n)
         self.inverse_dynamics = ca.Function(
             "tau", [q, qd, qdd_sym], [H @ qdd_sym + C + G], ["q", "qd", "qdd"], ["tau"]

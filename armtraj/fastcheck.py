@@ -3,8 +3,9 @@
 Same physics and the same checks as the reference verifier, made cheap: the dynamics are
 integrated by one compiled CasADi function (fixed-step RK4, ``substeps`` per interval, about
 1e-9 accurate here), states between its nodes come from cubic Hermite interpolation on the
-reference's own 21-point-per-interval grid, the body profile is checked at densely sampled
-link points, and every threshold is tightened by a margin that covers those approximations.
+reference's own 21-point-per-interval grid, the body profile is sampled coarsely and measured
+exactly wherever the arm comes near it, and every threshold is tightened by a margin that
+covers those approximations.
 `bench/bench_fastcheck.py` measures on thousands of trajectories that it never passes one the
 reference rejects (DESIGN.md's condition for standing in for it).
 """
@@ -18,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from armtraj.arm import MOUNT_RADIUS, Arm, joint_positions_np, tool_velocity_np
-from armtraj.geometry import circle_gaps
+from armtraj.geometry import body_gaps, circle_gaps
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
 from armtraj.verify import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL, TORQUE_RTOL
@@ -30,10 +31,10 @@ class FastCheckConfig:
 
     substeps: int = 4  #: RK4 steps per interval
     points_per_interval: int = 21  #: check points per interval, as the reference
-    body_samples: int = 33  #: sample points per link for the body profile
+    body_samples: int = 13  #: coarse sample points per link for the body profile
     speed_margin: float = 2e-4  #: relative, taken off the reference's speed tolerance
     gap_margin: float = 2e-4  #: metres, required beyond the reference's zero gap
-    body_margin: float = 6e-4  #: metres, covers the chord error between body samples
+    body_margin: float = 1e-4  #: metres, required beyond the reference's zero body gap
     goal_margin: float = 0.8  #: fraction of the reference's terminal tolerances to allow
 
 
@@ -71,7 +72,8 @@ class FastChecker:
         # Right-end slopes of each span use the interval's own torque (the torque jumps at knots).
         right = slopes[1:] + [model.ode(x, tau)]
         interval = ca.Function(
-            "interval", [x0, tau, h],
+            "interval",
+            [x0, tau, h],
             [x, ca.horzcat(*nodes), ca.horzcat(*slopes), ca.horzcat(*right)],
         )
         # The whole trajectory in one call: a fold over intervals.
@@ -85,7 +87,8 @@ class FastChecker:
             all_left.append(lk)
             all_right.append(rk)
         self._simulate = ca.Function(
-            "simulate", [X0, TAU, H],
+            "simulate",
+            [X0, TAU, H],
             [ca.horzcat(*all_nodes, xs), ca.horzcat(*all_left), ca.horzcat(*all_right)],
         )
 
@@ -122,7 +125,9 @@ class FastChecker:
     def check(self, problem: Problem, traj: Trajectory) -> FastReport:
         cfg, arm, n = self.cfg, self.arm, self.arm.n
         if traj.n_intervals != self.N or not np.all(np.isfinite(traj.tau)):
-            return FastReport(False, "not on the checker's grid", np.nan, None, None, np.nan, np.nan)
+            return FastReport(
+                False, "not on the checker's grid", np.nan, None, None, np.nan, np.nan
+            )
         states = self.dense_states(problem, traj)
         if not np.all(np.isfinite(states)):
             return FastReport(False, "simulation diverged", np.nan, None, None, np.nan, np.nan)
@@ -159,7 +164,12 @@ class FastChecker:
 
 
 def sampled_body_gap(arm: Arm, q: np.ndarray, problem: Problem, samples: int) -> float:
-    """Min height over the body profile of points sampled along every link (mount exempt)."""
+    """Min height of the links over the body profile (mount exempt), exact where it matters.
+
+    A coarse pass samples each link at ``samples`` points (and where it crosses the ends of
+    the profile's range); poses whose coarse gap is within ``_NEAR`` of the body, where the
+    chord error between samples could matter, are measured exactly by `body_gaps`.
+    """
     body = problem.body
     p = joint_positions_np(arm, q)  # (T, n+1, 2)
     a, b = p[:, :-1].copy(), p[:, 1:]
@@ -167,7 +177,6 @@ def sampled_body_gap(arm: Arm, q: np.ndarray, problem: Problem, samples: int) ->
     s = np.linspace(0.0, 1.0, samples)[:, None]
     pts = a[:, :, None, :] + s * (b - a)[:, :, None, :]  # (T, n, S, 2)
     lo, hi = body.x_range
-    # Also the exact points where each link crosses the ends of the profile's range.
     dx = (b - a)[..., 0]
     with np.errstate(divide="ignore", invalid="ignore"):
         s_edge = np.stack([(lo - a[..., 0]) / dx, (hi - a[..., 0]) / dx], axis=-1)
@@ -176,7 +185,13 @@ def sampled_body_gap(arm: Arm, q: np.ndarray, problem: Problem, samples: int) ->
     pts = np.concatenate([pts, edge], axis=2)
     x, y = pts[..., 0], pts[..., 1]
     inside = (x >= lo - 1e-12) & (x <= hi + 1e-12)
-    x = np.clip(x, lo, hi)
-    if not inside.any():
-        return float("inf")
-    return float(np.min((y - body.height(x))[inside]))
+    gap = np.where(inside, y - body.height(np.clip(x, lo, hi)), np.inf).min(axis=-1)  # (T, n)
+    near = np.flatnonzero((gap < _NEAR).any(axis=1))
+    if len(near):
+        gap[near] = body_gaps(arm, q[near], body)
+    return float(gap.min())
+
+
+#: Coarse body gaps below this (m) are recomputed exactly: it bounds the chord error of
+#: 13 samples on a 0.13 m link against the HERA profile's curvature (max |p''| ~ 140 1/m).
+_NEAR = 0.003

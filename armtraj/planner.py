@@ -45,6 +45,8 @@ class PlannerConfig:
     project_stretch: float = 1.003  #: t_f stretch before projection: margin on speed limits
     fallback_starts: int = 4  #: multi-start count of the exact fallback
     fallback: bool = True  #: fall back to the exact solver when the check fails
+    torch_threads: int = 1  #: the network is small: threads cost more than they save
+    prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
 
     def __post_init__(self) -> None:
         if self.refine_iterations < 1 or self.project_iterations < 0 or self.fallback_starts < 1:
@@ -66,6 +68,7 @@ class Planner:
         from armtraj.models.checkpoint import LoadedModel, load_model
 
         self.config = config or PlannerConfig()
+        torch.set_num_threads(self.config.torch_threads)
         if isinstance(model, LoadedModel):
             self.model = model
         else:
@@ -110,7 +113,9 @@ class Planner:
             if p.arm.n != n:
                 raise ValueError(f"the model is for {n}-joint arms, the task has {p.arm.n}")
             if len(p.circles) > C:
-                raise ValueError(f"the model takes at most {C} circles, the task has {len(p.circles)}")
+                raise ValueError(
+                    f"the model takes at most {C} circles, the task has {len(p.circles)}"
+                )
         start = np.array([p.start for p in problems])
         goal = np.array([p.goal for p in problems])
         circles = np.zeros((len(problems), C, 3))
@@ -119,14 +124,24 @@ class Planner:
             circles[i, : len(p.circles)] = p.circles_array
             mask[i, : len(p.circles)] = True
         with torch.no_grad():
-            y = self.model.net.predict(
-                torch.as_tensor(task_features(start, goal), dtype=torch.float32),
-                torch.as_tensor(circle_features(circles), dtype=torch.float32),
-                torch.as_tensor(mask),
-            ).numpy().astype(float)
+            y = (
+                self.model.net.predict(
+                    torch.as_tensor(task_features(start, goal), dtype=torch.float32),
+                    torch.as_tensor(circle_features(circles), dtype=torch.float32),
+                    torch.as_tensor(mask),
+                )
+                .numpy()
+                .astype(float)
+            )
         return [
-            self.param.decode(y[i], p.start, p.goal, np.asarray(p.arm.velocity_limit),
-                              np.asarray(p.arm.torque_limit), p.arm.model)
+            self.param.decode(
+                y[i],
+                p.start,
+                p.goal,
+                np.asarray(p.arm.velocity_limit),
+                np.asarray(p.arm.torque_limit),
+                p.arm.model,
+            )
             for i, p in enumerate(problems)
         ]
 
@@ -141,7 +156,9 @@ class Planner:
         began = time.perf_counter()
         guesses = self.predict(problems)
         predict_each = (time.perf_counter() - began) / max(len(problems), 1)
-        return [self._finish(p, g, mode, predict_each) for p, g in zip(problems, guesses, strict=True)]
+        return [
+            self._finish(p, g, mode, predict_each) for p, g in zip(problems, guesses, strict=True)
+        ]
 
     def _finish(self, problem: Problem, guess: Guess, mode: str, predict_s: float) -> Trajectory:
         stages: dict[str, float] = {"predict_s": predict_s}
@@ -155,7 +172,10 @@ class Planner:
             cand = _trajectory(projected, "projected")
             if mode == "refine":
                 t1 = time.perf_counter()
-                cand = self._ocp(problem).solve(problem, projected)
+                # Circles far from the predicted path cannot become active in a few
+                # iterations: refine without them (a smaller NLP); the check sees them all.
+                near = _near_circles(problem, projected.q, self.config.prune_distance)
+                cand = self._ocp(near).solve(near, projected)
                 iterations = cand.iterations
                 cand.method = "refined"
                 stages["refine_s"] = time.perf_counter() - t1
@@ -166,12 +186,19 @@ class Planner:
         if mode == "refine" and cand.status != "ok" and passed:
             cand.status = "ok"  # the iteration cap ended IPOPT, but the iterate is feasible
         cand.extra = {k: v for k, v in cand.extra.items() if not k.startswith("_")}
-        cand.extra["check"] = None if report is None else {
-            "feasible": report.feasible, "reason": report.reason,
-            "speed_ratio": report.speed_ratio, "circle_gap": report.circle_gap,
-            "body_gap": report.body_gap, "goal_q_error": report.goal_q_error,
-            "goal_qd_error": report.goal_qd_error,
-        }
+        cand.extra["check"] = (
+            None
+            if report is None
+            else {
+                "feasible": report.feasible,
+                "reason": report.reason,
+                "speed_ratio": report.speed_ratio,
+                "circle_gap": report.circle_gap,
+                "body_gap": report.body_gap,
+                "goal_q_error": report.goal_q_error,
+                "goal_qd_error": report.goal_qd_error,
+            }
+        )
         if passed or not self.config.fallback:
             cand.status = "ok" if passed else "failed"
             cand.solve_time_s = sum(stages.values())
@@ -186,16 +213,36 @@ class Planner:
         exact.method = "fallback-exact"
         exact.iterations += iterations
         exact.solve_time_s = sum(stages.values())
-        exact.extra.update({"stages": stages, "fallback": True,
-                            "rejected": {"method": cand.method, "check": cand.extra["check"]}})
+        exact.extra.update(
+            {
+                "stages": stages,
+                "fallback": True,
+                "rejected": {"method": cand.method, "check": cand.extra["check"]},
+            }
+        )
         return exact
+
+
+def _near_circles(problem: Problem, q: np.ndarray, distance: float) -> Problem:
+    """The problem with only the circles within ``distance`` of the arm along ``q``."""
+    if not problem.circles:
+        return problem
+    from armtraj.geometry import circle_gaps
+
+    gaps = circle_gaps(problem.arm, q, problem.circles_array).min(axis=(0, 1))
+    keep = tuple(c for c, g in zip(problem.circles, gaps, strict=True) if g < distance)
+    return problem if len(keep) == len(problem.circles) else replace(problem, circles=keep)
 
 
 def _trajectory(guess: Guess, method: str) -> Trajectory:
     N = len(guess.tau)
     return Trajectory(
-        t=np.linspace(0.0, guess.t_f, N + 1), q=guess.q, qd=guess.qd, tau=guess.tau,
-        status="ok", method=method,
+        t=np.linspace(0.0, guess.t_f, N + 1),
+        q=guess.q,
+        qd=guess.qd,
+        tau=guess.tau,
+        status="ok",
+        method=method,
     )
 
 
@@ -216,9 +263,11 @@ class _Projector:
         U = ca.SX.sym("U", n, N)
         T = ca.SX.sym("T")
         inner = [k * ocp.M + j for k in range(N) for j in range(1, ocp.M)]
-        residual = ca.vec(ocp._collocation.map(N)(
-            X[:, 0 : K : ocp.M], X[:, inner], X[:, ocp.M :: ocp.M], U, ca.repmat(T / N, 1, N)
-        ))
+        residual = ca.vec(
+            ocp._collocation.map(N)(
+                X[:, 0 : K : ocp.M], X[:, inner], X[:, ocp.M :: ocp.M], U, ca.repmat(T / N, 1, N)
+            )
+        )
         # Free unknowns: all node states but the first and last, and the torques.
         free = ca.vertcat(ca.vec(X[:, 1:K]), ca.vec(U))
         jac = ca.jacobian(residual, free)
@@ -268,14 +317,17 @@ def _cached_planner(model: str | None) -> Planner:
     return Planner(model)
 
 
-def plan(problem: Problem, model: str | Path | Planner | None = None, mode: str = "refine") -> Trajectory:
+def plan(
+    problem: Problem, model: str | Path | Planner | None = None, mode: str = "refine"
+) -> Trajectory:
     """Plan one task with the learned planner (``model=None``: the shipped model)."""
     planner = model if isinstance(model, Planner) else _cached_planner(_key(model))
     return planner.plan(problem, mode)
 
 
-def plan_batch(problems: list[Problem], model: str | Path | Planner | None = None,
-               mode: str = "refine") -> list[Trajectory]:
+def plan_batch(
+    problems: list[Problem], model: str | Path | Planner | None = None, mode: str = "refine"
+) -> list[Trajectory]:
     planner = model if isinstance(model, Planner) else _cached_planner(_key(model))
     return planner.plan_batch(problems, mode)
 

@@ -58,8 +58,14 @@ def draw_arm_path(ax, problem: Problem, traj: Trajectory, snapshots: int = 9, co
     link_colors = ["#2f80ed", "#eb5757", "#9b51e0", "#f2994a"]
     for k in np.linspace(0, len(traj.t) - 1, snapshots).round().astype(int):
         for i in range(problem.arm.n):
-            ax.plot(p[k, i : i + 2, 0], p[k, i : i + 2, 1], color=link_colors[i % 4], lw=2,
-                    alpha=0.35 + 0.65 * k / (len(traj.t) - 1), solid_capstyle="round")
+            ax.plot(
+                p[k, i : i + 2, 0],
+                p[k, i : i + 2, 1],
+                color=link_colors[i % 4],
+                lw=2,
+                alpha=0.35 + 0.65 * k / (len(traj.t) - 1),
+                solid_capstyle="round",
+            )
 
 
 def plot_trajectory(problem: Problem, traj: Trajectory, path: str | Path, title: str = "") -> Path:
@@ -113,8 +119,9 @@ def plot_paths(
     for (name, traj), color in zip(trajs, colors * 4, strict=False):
         if len(traj.t):
             p = joint_positions_np(problem.arm, traj.q)
-            ax.plot(p[:, -1, 0], p[:, -1, 1], color=color, lw=1.5,
-                    label=f"{name} ({traj.t_f:.3f} s)")
+            ax.plot(
+                p[:, -1, 0], p[:, -1, 1], color=color, lw=1.5, label=f"{name} ({traj.t_f:.3f} s)"
+            )
     ax.legend(fontsize=7, loc="upper right")
     ax.set_title(title, fontsize=10)
     path = Path(path)

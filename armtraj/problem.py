@@ -145,9 +145,7 @@ class Problem:
         raw_circles = d.get("circles", [])
         if not isinstance(raw_circles, (list, tuple)):
             raise ProblemError(f"circles: expected a list of [x, y, r], got {raw_circles!r}")
-        circles = tuple(
-            _vector(c, f"circles[{i}]", 3) for i, c in enumerate(raw_circles)
-        )
+        circles = tuple(_vector(c, f"circles[{i}]", 3) for i, c in enumerate(raw_circles))
         tool = d.get("tool_speed_limit")
         return cls(
             arm=arm,
@@ -208,7 +206,11 @@ class Problem:
                             f"{name}[{i}]: {v} is outside arm.joint_limits[{i}] [{lo}, {hi}]"
                         )
         for name in ("start", "goal"):
-            gap = float(pose_clearance(self.arm, np.asarray(getattr(self, name)), self.circles_array, self.body))
+            gap = float(
+                pose_clearance(
+                    self.arm, np.asarray(getattr(self, name)), self.circles_array, self.body
+                )
+            )
             if gap < 0:
                 raise ProblemError(f"{name}: pose is in collision (penetration {-gap:.4f} m)")
 

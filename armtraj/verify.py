@@ -95,13 +95,25 @@ def verify(problem: Problem, traj: Trajectory, cfg: VerifyConfig | None = None) 
     nan = float("nan")
     structural = _structural_problem(problem, traj)
     if structural:
-        return VerifyReport(False, structural, traj.t_f if len(traj.t) else nan,
-                            nan, nan, None, None, None, None, nan, nan)
+        return VerifyReport(
+            False,
+            structural,
+            traj.t_f if len(traj.t) else nan,
+            nan,
+            nan,
+            None,
+            None,
+            None,
+            None,
+            nan,
+            nan,
+        )
     try:
         _, states = simulate(problem, traj, cfg)
     except FloatingPointError as err:
-        return VerifyReport(False, f"simulation: {err}", traj.t_f,
-                            nan, nan, None, None, None, None, nan, nan)
+        return VerifyReport(
+            False, f"simulation: {err}", traj.t_f, nan, nan, None, None, None, None, nan, nan
+        )
     q, qd = states[:, :n], states[:, n:]
     arm = problem.arm
     torque_ratio = float(np.max(np.abs(traj.tau) / np.asarray(arm.torque_limit)))

@@ -28,7 +28,9 @@ class LoadedModel:
     meta: dict[str, Any]
 
 
-def save_model(directory: str | Path, net: TrajectoryNet, param: Parameterisation, **meta: Any) -> Path:
+def save_model(
+    directory: str | Path, net: TrajectoryNet, param: Parameterisation, **meta: Any
+) -> Path:
     from armtraj import __version__
 
     directory = Path(directory)

@@ -67,7 +67,9 @@ class TrajectoryNet(nn.Module):
         self.cfg = cfg
         task_in = 4 * cfg.n_joints
         self.circle_net = _mlp([CIRCLE_FEATURES, cfg.circle_width, cfg.circle_width])
-        self.trunk = _mlp([task_in + 2 * cfg.circle_width + 1] + [cfg.width] * cfg.depth + [cfg.out_size])
+        self.trunk = _mlp(
+            [task_in + 2 * cfg.circle_width + 1] + [cfg.width] * cfg.depth + [cfg.out_size]
+        )
         for name, size in (("task", task_in), ("circle", CIRCLE_FEATURES), ("out", cfg.out_size)):
             self.register_buffer(f"{name}_mean", torch.zeros(size))
             self.register_buffer(f"{name}_std", torch.ones(size))
@@ -76,7 +78,9 @@ class TrajectoryNet(nn.Module):
         for key, value in stats.items():
             getattr(self, key).copy_(torch.as_tensor(value, dtype=torch.float32))
 
-    def forward(self, task: torch.Tensor, circles: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, task: torch.Tensor, circles: torch.Tensor, mask: torch.Tensor
+    ) -> torch.Tensor:
         """Normalised prediction (B, out_size) from raw features; see ``predict`` for raw output."""
         t = (task - self.task_mean) / self.task_std
         c = (circles - self.circle_mean) / self.circle_std
@@ -88,6 +92,8 @@ class TrajectoryNet(nn.Module):
         count = m.sum(1) / self.cfg.max_circles
         return self.trunk(torch.cat([t, pooled_sum, pooled_max, count], dim=-1))
 
-    def predict(self, task: torch.Tensor, circles: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def predict(
+        self, task: torch.Tensor, circles: torch.Tensor, mask: torch.Tensor
+    ) -> torch.Tensor:
         """Prediction in the parameterisation's own units."""
         return self.forward(task, circles, mask) * self.out_std + self.out_mean

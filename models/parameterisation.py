@@ -72,7 +72,9 @@ class Parameterisation:
                 axis=1,
             )
         basis = self._basis()
-        coeffs, *_ = np.linalg.lstsq(basis, dev.transpose(1, 0, 2).reshape(self.N + 1, -1), rcond=None)
+        coeffs, *_ = np.linalg.lstsq(
+            basis, dev.transpose(1, 0, 2).reshape(self.N + 1, -1), rcond=None
+        )
         coeffs = coeffs.reshape(self.spline_coeffs, B, self.n).transpose(1, 0, 2)
         return np.concatenate([log_tf, coeffs.reshape(B, -1)], axis=1)
 

@@ -57,7 +57,9 @@ class TrainConfig:
         for item in overrides:
             key, sep, raw = item.partition("=")
             if not sep or key not in types:
-                raise ValueError(f"override {item!r}: expected key=value with key in {sorted(types)}")
+                raise ValueError(
+                    f"override {item!r}: expected key=value with key in {sorted(types)}"
+                )
             kind = types[key]
             values[key] = raw if kind == "str" else (int(raw) if kind == "int" else float(raw))
         unknown = set(values) - set(types)
@@ -71,28 +73,41 @@ def prepare(arrays: dict[str, np.ndarray], param: Parameterisation, vmax, tau_ma
     task = task_features(arrays["start"], arrays["goal"])
     mask = arrays["circle_mask"]
     circles = circle_features(np.where(mask[..., None], arrays["circles"], 0.0))  # pads are NaN
-    y = param.encode(arrays["start"], arrays["goal"], arrays["t_f"], arrays["q"], arrays["qd"],
-                     arrays["tau"], vmax, tau_max)
+    y = param.encode(
+        arrays["start"],
+        arrays["goal"],
+        arrays["t_f"],
+        arrays["q"],
+        arrays["qd"],
+        arrays["tau"],
+        vmax,
+        tau_max,
+    )
     return task, circles, mask, y
 
 
 def normalisation(task, circles, mask, y) -> dict[str, np.ndarray]:
     c = circles[mask] if mask.any() else circles.reshape(-1, circles.shape[-1])
     return {
-        "task_mean": task.mean(0), "task_std": task.std(0) + 1e-6,
-        "circle_mean": c.mean(0), "circle_std": c.std(0) + 1e-6,
-        "out_mean": y.mean(0), "out_std": y.std(0) + 1e-6,
+        "task_mean": task.mean(0),
+        "task_std": task.std(0) + 1e-6,
+        "circle_mean": c.mean(0),
+        "circle_std": c.std(0) + 1e-6,
+        "out_mean": y.mean(0),
+        "out_std": y.std(0) + 1e-6,
     }
 
 
-def train(cfg: TrainConfig, run: str | Path, *, command: str = "", progress: bool | None = None) -> dict:
+def train(
+    cfg: TrainConfig, run: str | Path, *, command: str = "", progress: bool | None = None
+) -> dict:
     """Train (or resume) into ``run``; returns the final metrics."""
     from tqdm import tqdm
 
     from armtraj.datagen.dataset import load_arrays
+    from armtraj.datagen.store import read_meta
     from armtraj.ocp import OCPConfig
     from armtraj.problem import parse_arm
-    from armtraj.datagen.store import read_meta
 
     run = Path(run)
     run.mkdir(parents=True, exist_ok=True)
@@ -117,14 +132,17 @@ def train(cfg: TrainConfig, run: str | Path, *, command: str = "", progress: boo
     if cfg.max_train:
         train_arrays = {k: v[: cfg.max_train] for k, v in train_arrays.items()}
     if len(train_arrays["t_f"]) < 2 or len(val_arrays["t_f"]) < 1:
-        raise ValueError(f"{cfg.data}: too few solved records to train "
-                         f"({len(train_arrays['t_f'])} train, {len(val_arrays['t_f'])} val)")
+        raise ValueError(
+            f"{cfg.data}: too few solved records to train "
+            f"({len(train_arrays['t_f'])} train, {len(val_arrays['t_f'])} val)"
+        )
     tr = prepare(train_arrays, param, vmax, tau_max)
     va = prepare(val_arrays, param, vmax, tau_max)
     stats = normalisation(*tr)
     max_circles = tr[1].shape[1]
-    net = TrajectoryNet(NetConfig(arm.n, max_circles, param.size, cfg.width, cfg.depth,
-                                  cfg.circle_width))
+    net = TrajectoryNet(
+        NetConfig(arm.n, max_circles, param.size, cfg.width, cfg.depth, cfg.circle_width)
+    )
     net.set_normalisation(stats)
 
     def tensors(parts):
@@ -152,15 +170,24 @@ def train(cfg: TrainConfig, run: str | Path, *, command: str = "", progress: boo
         opt.load_state_dict(state["opt"])
         sched.load_state_dict(state["sched"])
         gen.set_state(state["gen"])
-        start_epoch, best, stale, elapsed = (state["epoch"], state["best"], state["stale"],
-                                             state["elapsed"])
+        start_epoch, best, stale, elapsed = (
+            state["epoch"],
+            state["best"],
+            state["stale"],
+            state["elapsed"],
+        )
     metrics_path = run / "metrics.jsonl"
     if start_epoch == 0 and metrics_path.exists():
         metrics_path.unlink()
     n_train = len(Xtr[0])
     show = sys.stderr.isatty() if progress is None else progress
-    bar = tqdm(range(start_epoch, cfg.epochs), initial=start_epoch, total=cfg.epochs,
-               disable=not show, desc="train")
+    bar = tqdm(
+        range(start_epoch, cfg.epochs),
+        initial=start_epoch,
+        total=cfg.epochs,
+        disable=not show,
+        desc="train",
+    )
     last: dict = {}
     for epoch in bar:
         began = time.perf_counter()
@@ -185,19 +212,43 @@ def train(cfg: TrainConfig, run: str | Path, *, command: str = "", progress: boo
         elapsed += time.perf_counter() - began
         improved = val < best
         best, stale = (val, 0) if improved else (best, stale + 1)
-        last = {"epoch": epoch + 1, "train_loss": total / n_train, "val_loss": val,
-                "val_tf_rel_err_median": float(tf_err.median()), "lr": sched.get_last_lr()[0],
-                "best_val_loss": best, "train_time_s": round(elapsed, 2)}
+        last = {
+            "epoch": epoch + 1,
+            "train_loss": total / n_train,
+            "val_loss": val,
+            "val_tf_rel_err_median": float(tf_err.median()),
+            "lr": sched.get_last_lr()[0],
+            "best_val_loss": best,
+            "train_time_s": round(elapsed, 2),
+        }
         with metrics_path.open("a") as f:
             f.write(json.dumps(last) + "\n")
         if improved:
-            save_model(run / "checkpoint", net, param, max_circles=max_circles,
-                       data=str(cfg.data), epoch=epoch + 1, val_loss=val,
-                       val_tf_rel_err_median=last["val_tf_rel_err_median"],
-                       n_train=n_train, n_val=len(Xva[0]))
-        torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-                    "gen": gen.get_state(), "epoch": epoch + 1, "best": best, "stale": stale,
-                    "elapsed": elapsed}, state_path.with_suffix(".tmp"))
+            save_model(
+                run / "checkpoint",
+                net,
+                param,
+                max_circles=max_circles,
+                data=str(cfg.data),
+                epoch=epoch + 1,
+                val_loss=val,
+                val_tf_rel_err_median=last["val_tf_rel_err_median"],
+                n_train=n_train,
+                n_val=len(Xva[0]),
+            )
+        torch.save(
+            {
+                "net": net.state_dict(),
+                "opt": opt.state_dict(),
+                "sched": sched.state_dict(),
+                "gen": gen.get_state(),
+                "epoch": epoch + 1,
+                "best": best,
+                "stale": stale,
+                "elapsed": elapsed,
+            },
+            state_path.with_suffix(".tmp"),
+        )
         state_path.with_suffix(".tmp").replace(state_path)
         bar.set_postfix(val=f"{val:.4f}", tf_err=f"{last['val_tf_rel_err_median']:.4f}")
         if not show:

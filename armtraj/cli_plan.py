@@ -1,0 +1,130 @@
+"""Planner subcommands: `armtraj plan` and `armtraj demo`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from armtraj.cli import EXIT_INFEASIBLE, EXIT_OK, UsageError, write_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plan", help="plan a problem file with the learned planner")
+    p.add_argument("problem", help="armtraj.problem/1 JSON file")
+    p.add_argument("-o", "--out", required=True, help="trajectory JSON to write")
+    p.add_argument("--model", help="run or checkpoint folder (default: the shipped model)")
+    p.add_argument("--mode", default="refine", choices=["raw", "project", "refine"])
+    p.add_argument("--plot", help="also write a figure (PNG)")
+    p.set_defaults(handler=_plan)
+
+    p = sub.add_parser(
+        "demo", help="plan the paper's cases and seeded hera-reach tasks with the shipped model"
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--model", help="run or checkpoint folder (default: the shipped model)")
+    p.add_argument("--tasks", type=int, default=4, help="seeded hera-reach tasks (default 4)")
+    p.add_argument("--seed", type=int, default=2026, help="seed of the hera-reach tasks")
+    p.set_defaults(handler=_demo)
+
+
+def _planner(model: str | None):
+    from armtraj.planner import load_planner
+
+    if model is not None and not Path(model).exists():
+        raise UsageError(f"--model: {model} does not exist")
+    return load_planner(model)
+
+
+def _plan(args: argparse.Namespace) -> int:
+    from armtraj.problem import Problem
+    from armtraj.verify import verify
+
+    problem = Problem.load(args.problem)
+    planner = _planner(args.model)
+    try:
+        traj = planner.plan(problem, mode=args.mode)
+    except ValueError as err:  # a task the model cannot take (arm size, circle count)
+        raise UsageError(str(err)) from None
+    report = verify(problem, traj)
+    traj.extra["verify"] = report.to_dict()
+    traj.save(args.out)
+    if args.plot:
+        from armtraj.plotting import plot_trajectory
+
+        plot_trajectory(problem, traj, args.plot)
+    print(
+        json.dumps(
+            {
+                "status": traj.status,
+                "method": traj.method,
+                "t_f": traj.t_f if len(traj.t) else None,
+                "feasible": report.feasible,
+                "fallback": traj.extra.get("fallback"),
+                "stages_ms": {
+                    k: round(v * 1e3, 2) for k, v in traj.extra.get("stages", {}).items()
+                },
+            }
+        )
+    )
+    return EXIT_OK if report.feasible else EXIT_INFEASIBLE
+
+
+def _demo(args: argparse.Namespace) -> int:
+    import time
+
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.exact import solve
+    from armtraj.paper import PAPER_CASES, load_case
+    from armtraj.plotting import plot_trajectory
+    from armtraj.verify import verify
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    planner = _planner(args.model)
+    dist = get_distribution("hera-reach")
+    tasks = [(f"case{k}", load_case(k)) for k in sorted(PAPER_CASES)]
+    tasks += [(f"reach{i}", dist.sample(args.seed, i)) for i in range(args.tasks)]
+    planner.plan(tasks[0][1])  # warm-up: builds the solvers once, outside the timings
+    rows = []
+    for name, problem in tasks:
+        problem.save(out / f"{name}.problem.json")
+        began = time.perf_counter()
+        planned = planner.plan(problem)
+        plan_s = time.perf_counter() - began
+        exact = solve(problem, starts=4)
+        planned_ok = verify(problem, planned).feasible
+        exact_ok = exact.status == "ok" and verify(problem, exact).feasible
+        planned.save(out / f"{name}.json")
+        exact.save(out / f"{name}.exact.json")
+        plot_trajectory(problem, planned, out / f"{name}.png", title=name)
+        rows.append(
+            {
+                "task": name,
+                "circles": len(problem.circles),
+                "method": planned.method,
+                "plan_t_f": planned.t_f if planned_ok else None,
+                "plan_ms": round(plan_s * 1e3, 2),
+                "plan_feasible": planned_ok,
+                "exact_t_f": exact.t_f if exact_ok else None,
+                "exact_ms": round(exact.solve_time_s * 1e3, 1),
+                "exact_feasible": exact_ok,
+            }
+        )
+        print(json.dumps(rows[-1]), flush=True)
+    write_json(out / "demo.json", rows)
+    lines = [
+        "| task | circles | planner t_f (s) | planner (ms) | method "
+        "| exact 4-start t_f (s) | exact (ms) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        tf = f"{r['plan_t_f']:.4f}" if r["plan_t_f"] else "infeasible"
+        ex = f"{r['exact_t_f']:.4f}" if r["exact_t_f"] else "none found"
+        lines.append(
+            f"| {r['task']} | {r['circles']} | {tf} | {r['plan_ms']} | {r['method']} "
+            f"| {ex} | {r['exact_ms']} |"
+        )
+    (out / "demo.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return EXIT_OK
