@@ -54,9 +54,26 @@ def _exact_rows(dist, name: str, seed: int, n: int, starts: int, cache: Path) ->
     return rows
 
 
+class PDReference:
+    """Hand-written PD law for the acceleration action mode, blind to circles: a yardstick.
+
+    Asks for the speed ``gain * error / dt`` (capped at 90% of the limit) and the acceleration
+    that reaches it in one step, reading ``goal - q`` and ``qd / v_limit`` from the observation.
+    """
+
+    def __init__(self, velocity_limit: np.ndarray, dt: float, gain: float = 0.5):
+        self.v, self.dt, self.gain = np.asarray(velocity_limit), dt, gain
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        n = len(self.v)
+        error, speed = obs[3 * n : 4 * n], obs[n : 2 * n]
+        wanted = np.clip(self.gain * error / self.dt / self.v, -0.9, 0.9)
+        return np.clip(wanted - speed, -1.0, 1.0).astype(np.float32), None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", help="run folder of `armtraj rl train`")
+    parser.add_argument("--model", help="run folder of `armtraj rl train`, or `pd` (reference)")
     parser.add_argument("--distribution", default="hera-reach")
     parser.add_argument("--n", type=int, default=100)
     parser.add_argument("--seed", type=int, default=20_240_601)
@@ -79,10 +96,15 @@ def main() -> None:
     if not args.model:
         parser.error("--model is required unless --exact-only")
 
-    from armtraj.envs.baselines import load_policy, rollout
+    from armtraj.envs.baselines import EnvConfig, Policy, load_policy, rollout
     from armtraj.verify import verify
 
-    policy = load_policy(args.model)
+    if args.model == "pd":
+        env = EnvConfig(action_mode="acceleration")
+        arm = dist.sample(args.seed, 0).arm
+        policy = Policy(PDReference(np.asarray(arm.velocity_limit), env.dt), env, "pd-reference")
+    else:
+        policy = load_policy(args.model)
     rows = []
     for i in range(args.n):
         problem = dist.sample(args.seed, i)

@@ -29,6 +29,8 @@ def _armtraj(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 TINY = [
     "--set",
+    "env.max_episode_steps=50",
+    "--set",
     "train.eval_freq=100",
     "--set",
     "train.eval_episodes=2",
@@ -156,6 +158,8 @@ def test_other_algorithms_train(tmp_path, algo, extra):
         "train.eval_freq=64",
         "--set",
         "train.eval_episodes=1",
+        "--set",
+        "env.max_episode_steps=50",
         *extra,
         cwd=tmp_path,
     )
