@@ -47,6 +47,7 @@ class PlannerConfig:
     fallback: bool = True  #: fall back to the exact solver when the check fails
     torch_threads: int = 1  #: the network is small: threads cost more than they save
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
+    speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
 
     def __post_init__(self) -> None:
         if self.refine_iterations < 1 or self.project_iterations < 0 or self.fallback_starts < 1:
@@ -167,7 +168,11 @@ class Planner:
         if mode == "raw":
             cand = _trajectory(guess, "raw")
         else:
-            projected = self._projector(problem).project(problem, guess, self.config)
+            projector = self._projector(problem)
+            if mode == "refine":  # the solver handles the limits: start from the plain projection
+                projected = projector.project(problem, guess, self.config)
+            else:
+                projected = projector.project_within_speeds(problem, guess, self.config)
             stages["project_s"] = time.perf_counter() - t0
             cand = _trajectory(projected, "projected")
             if mode == "refine":
@@ -304,6 +309,24 @@ class _Projector:
             U = np.clip(U - step[self.n_free_x :].reshape(U.shape[1], n).T, -1, 1)
         knots = X[:, :: ocp.M].T
         return Guess(t_f, knots[:, :n], knots[:, n:], U.T * tau_max)
+
+    def project_within_speeds(self, problem: Problem, guess: Guess, cfg: PlannerConfig) -> Guess:
+        """Project; where node speeds still exceed the limits, stretch t_f by the excess and
+        project again (speeds scale with 1 / t_f; the projection keeps the dynamics exact)."""
+        vmax = np.asarray(problem.arm.velocity_limit)
+        projected = self.project(problem, guess, cfg)
+        for _ in range(cfg.speed_rounds):
+            ratio = float(np.max(np.abs(projected.qd) / vmax))
+            if ratio <= 1 - 1e-3:
+                break
+            stretch = ratio / (1 - 1e-3)
+            projected = self.project(
+                problem,
+                Guess(projected.t_f * stretch, projected.q, projected.qd / stretch,
+                      projected.tau / stretch**2),
+                replace(cfg, project_stretch=1.0),
+            )
+        return projected
 
 
 def load_planner(model: str | Path | None = None, config: PlannerConfig | None = None) -> Planner:

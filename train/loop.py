@@ -99,9 +99,18 @@ def normalisation(task, circles, mask, y) -> dict[str, np.ndarray]:
 
 
 def train(
-    cfg: TrainConfig, run: str | Path, *, command: str = "", progress: bool | None = None
+    cfg: TrainConfig,
+    run: str | Path,
+    *,
+    command: str = "",
+    progress: bool | None = None,
+    epochs_now: int | None = None,
 ) -> dict:
-    """Train (or resume) into ``run``; returns the final metrics."""
+    """Train (or resume) into ``run``; returns the last epoch's metrics.
+
+    ``epochs_now`` stops after that many epochs in this call (a time budget); rerunning
+    resumes, and the result equals an uninterrupted run.
+    """
     from tqdm import tqdm
 
     from armtraj.datagen.dataset import load_arrays
@@ -181,14 +190,17 @@ def train(
         metrics_path.unlink()
     n_train = len(Xtr[0])
     show = sys.stderr.isatty() if progress is None else progress
+    stop = cfg.epochs if epochs_now is None else min(cfg.epochs, start_epoch + epochs_now)
+    if stale >= cfg.patience:  # an early-stopped run is finished: resuming trains no more
+        stop = start_epoch
     bar = tqdm(
-        range(start_epoch, cfg.epochs),
+        range(start_epoch, stop),
         initial=start_epoch,
         total=cfg.epochs,
         disable=not show,
         desc="train",
     )
-    last: dict = {}
+    last: dict = _last_metrics(metrics_path)
     for epoch in bar:
         began = time.perf_counter()
         net.train()
@@ -257,6 +269,11 @@ def train(
             break
     plot_losses(metrics_path, run / "loss.png")
     return last
+
+
+def _last_metrics(path: Path) -> dict:
+    lines = path.read_text().splitlines() if path.exists() else []
+    return json.loads(lines[-1]) if lines else {}
 
 
 def plot_losses(metrics_path: Path, out: Path) -> None:

@@ -1,0 +1,183 @@
+"""The learned planner end to end on a tiny dataset: training, checkpoints, every mode, fallback."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from armtraj.datagen.distributions import get_distribution
+from armtraj.fastcheck import FastChecker
+from armtraj.models.checkpoint import load_model, save_model
+from armtraj.planner import Planner, PlannerConfig, shipped_model_path
+from armtraj.problem import Problem
+from armtraj.train.loop import TrainConfig, train
+from armtraj.verify import verify
+
+pytestmark = pytest.mark.timeout(900)
+
+
+def armtraj(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "armtraj.cli", *args], cwd=cwd, capture_output=True, text=True
+    )
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    """24 hera-reach tasks solved by the real datagen job."""
+    root = tmp_path_factory.mktemp("data")
+    out = root / "tiny"
+    res = armtraj(
+        "datagen", "--distribution", "hera-reach", "--n", "24", "--seed", "5", "--out", str(out),
+        "--workers", "1", "--starts", "1", "--shard-size", "8", cwd=root,
+    )
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def run(dataset, tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("run")
+    out = root / "run"
+    res = armtraj(
+        "train", "--data", str(dataset), "--out", str(out), "epochs=25", "width=32",
+        "circle_width=16", "batch_size=8", "lr=3e-3", cwd=root,
+    )
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+def test_training_writes_the_run_and_the_loss_falls(run):
+    for name in ("config.json", "command.txt", "metrics.jsonl", "loss.png",
+                 "checkpoint/model.json", "checkpoint/model.safetensors"):
+        assert (run / name).exists(), name
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["train_loss"] < 0.8 * rows[0]["train_loss"]
+    assert rows[-1]["best_val_loss"] < rows[0]["val_loss"]
+    meta = json.loads((run / "checkpoint" / "model.json").read_text())
+    assert meta["torch_version"] == torch.__version__ and "armtraj_version" in meta
+    assert json.loads((run / "config.json").read_text())["width"] == 32
+    assert "armtraj train" in (run / "command.txt").read_text()
+
+
+def test_training_resumes_to_the_same_weights(dataset, tmp_path):
+    cfg = TrainConfig(data=str(dataset), epochs=6, width=16, circle_width=8, batch_size=8)
+    train(cfg, tmp_path / "whole", progress=False)
+    train(cfg, tmp_path / "split", progress=False, epochs_now=2)
+    train(cfg, tmp_path / "split", progress=False)  # resumes at epoch 3
+    a = load_model(tmp_path / "whole").net.state_dict()
+    b = load_model(tmp_path / "split").net.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    lines = (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["epoch"] for x in lines] == list(range(1, 7))
+
+
+def test_train_rejects_bad_input(dataset, tmp_path):
+    res = armtraj("train", "--data", str(dataset), "--out", str(tmp_path / "r"), "nope=1",
+                  cwd=tmp_path)
+    assert res.returncode == 2 and "nope" in res.stderr and "Traceback" not in res.stderr
+    res = armtraj("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), cwd=tmp_path)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+
+
+def test_checkpoint_round_trip(run, tmp_path):
+    model = load_model(run)
+    save_model(tmp_path / "copy", model.net, model.param)
+    again = load_model(tmp_path / "copy")
+    x = (torch.randn(5, 8), torch.randn(5, 3, 6), torch.tensor([[1, 0, 0]] * 5, dtype=torch.bool))
+    assert torch.equal(model.net.predict(*x), again.net.predict(*x))
+    assert again.param == model.param
+
+
+def _tasks(seed: int, n: int) -> list[Problem]:
+    dist = get_distribution("hera-reach")
+    return [dist.sample(seed, i) for i in range(n)]
+
+
+@pytest.mark.parametrize("mode", ["raw", "project", "refine"])
+def test_each_mode_returns_a_checked_trajectory(run, mode):
+    planner = Planner(run, PlannerConfig(fallback_starts=2))
+    for problem in _tasks(31, 3):
+        traj = planner.plan(problem, mode=mode)
+        assert set(traj.extra["stages"]) >= {"predict_s", "check_s"}
+        if traj.status == "ok":  # whatever produced it, the reference verifier agrees
+            assert verify(problem, traj).feasible
+            assert traj.method in ({mode if mode == "raw" else mode + "ed"} | {"fallback-exact",
+                                   "projected", "refined"})
+        else:
+            assert traj.extra["fallback"]  # only the exact fallback may give up, honestly
+        assert traj.extra["fallback"] == (traj.method == "fallback-exact")
+
+
+def test_nonsense_model_still_yields_a_verified_trajectory_or_an_honest_failure(run):
+    model = load_model(run)
+    with torch.no_grad():
+        for p in model.net.parameters():
+            p.normal_(0, 3.0)
+    planner = Planner(model, PlannerConfig(fallback_starts=2))
+    problem = _tasks(32, 1)[0]
+    traj = planner.plan(problem, mode="refine")
+    if traj.status == "ok":
+        assert verify(problem, traj).feasible
+    else:
+        assert traj.status in ("infeasible", "failed") and traj.message
+    assert traj.extra["fallback"] or verify(problem, traj).feasible
+
+
+def test_plan_batch_equals_plan(run):
+    planner = Planner(run, PlannerConfig(fallback=False))
+    tasks = _tasks(33, 3)
+    batch = planner.plan_batch(tasks, mode="project")
+    single = [planner.plan(p, mode="project") for p in tasks]
+    for a, b in zip(batch, single, strict=True):
+        np.testing.assert_allclose(a.tau, b.tau, atol=1e-6)
+
+
+def test_fast_check_is_never_looser_than_the_verifier(dataset):
+    from armtraj.datagen.dataset import load_record
+
+    rng = np.random.default_rng(0)
+    checked = 0
+    for index in range(24):
+        problem, traj, _ = load_record(dataset, index)
+        if traj is None or not len(traj.t):
+            continue
+        checker = FastChecker(problem.arm, traj.n_intervals)
+        for scale in (1.0, 1.0005, 1.002, 1.01):  # near misses on both sides
+            t = replace(traj, tau=traj.tau * scale * (1 + 1e-3 * rng.standard_normal(traj.tau.shape)))
+            if checker.check(problem, t).feasible:
+                assert verify(problem, t).feasible
+            checked += 1
+    assert checked >= 40
+
+
+def test_plan_cli(run, tmp_path):
+    problem = _tasks(34, 1)[0]
+    problem.save(tmp_path / "p.json")
+    res = armtraj("plan", "p.json", "-o", "t.json", "--model", str(run), "--plot", "f.png",
+                  cwd=tmp_path)
+    assert res.returncode in (0, 1), res.stderr
+    out = json.loads(res.stdout)
+    assert (tmp_path / "t.json").exists() and (tmp_path / "f.png").exists()
+    assert out["feasible"] == (res.returncode == 0)
+    (tmp_path / "bad.json").write_text('{"schema": "armtraj.problem/1", "arm": "hera"}')
+    res = armtraj("plan", "bad.json", "-o", "t.json", "--model", str(run), cwd=tmp_path)
+    assert res.returncode == 2 and "start" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_shipped_model_plans_a_fresh_sample_feasibly():
+    assert (shipped_model_path() / "model.json").exists()
+    planner = Planner(None)
+    for problem in _tasks(20261213, 4):
+        traj = planner.plan(problem)
+        if traj.status == "ok":
+            assert verify(problem, traj).feasible
+        else:  # only when the exact solver also finds nothing
+            assert traj.extra["fallback"] and traj.status in ("infeasible", "failed")
