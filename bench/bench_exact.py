@@ -20,8 +20,8 @@ from collections import Counter
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from armtraj.datagen.distributions import get_distribution
 
+from armtraj.datagen.distributions import get_distribution
 from armtraj.exact import solve
 from armtraj.ocp import OCPConfig, Structure, ocp_for
 from armtraj.verify import verify

@@ -23,9 +23,10 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.utils.data import Dataset
+
 from armtraj.datagen import store
 from armtraj.datagen.records import STATUS_CODES, JobConfig
-from torch.utils.data import Dataset
 
 SPLITS = ("train", "val", "test")
 #: Fields of every item and of ``load_arrays``; circles are NaN-padded to the distribution's

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from armtraj.datagen import store
 from armtraj.datagen.dataset import load_arrays, load_record
 

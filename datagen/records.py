@@ -108,7 +108,6 @@ class TaskSolver:
 
     def __init__(self, job: JobConfig):
         from armtraj.datagen.distributions import TaskDistribution
-
         from armtraj.ocp import OCPConfig
 
         self.job = job
@@ -155,7 +154,6 @@ class TaskSolver:
 def failed_record(job: JobConfig, index: int, message: str, wall_time_s: float) -> dict[str, Any]:
     """A ``failed`` record for a task that produced no result (time limit, dead worker)."""
     from armtraj.datagen.distributions import TaskDistribution
-
     from armtraj.problem import ProblemError
 
     try:

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from armtraj.datagen.records import (
     STATUS_CODES,
     JobConfig,

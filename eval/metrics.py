@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+
 from armtraj.eval.methods import BASELINE
 
 #: Summary keys in table order.

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from armtraj.eval.methods import BASELINE, REFERENCE
 from armtraj.eval.metrics import method_order, summarise
 from armtraj.eval.results import (

@@ -27,7 +27,6 @@ from armtraj.eval.results import (
     trajectory_path,
     with_gaps,
 )
-
 from armtraj.problem import Problem, ProblemError
 
 EVAL_FILE = "eval.json"

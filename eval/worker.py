@@ -48,7 +48,6 @@ def run_job(job: dict) -> int:
         problem_path,
         trajectory_path,
     )
-
     from armtraj.problem import Problem
     from armtraj.trajectory import Trajectory
     from armtraj.verify import verify

@@ -15,14 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from armtraj.datagen.distributions import get_distribution
 
+from armtraj.datagen.distributions import get_distribution
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
 from armtraj.verify import verify
 
 #: Methods of the CI-sized evaluation (add planner modes here once they exist: one line).
-METHODS = "exact,exact-multistart"
+METHODS = "exact,exact-multistart,refine,raw"
 #: Tasks of seed 0 of hera-reach that share one structure (one circle), so one OCP build each.
 TASK_INDICES = (0, 5, 9)
 
