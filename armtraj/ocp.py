@@ -53,7 +53,7 @@ class OCPConfig:
     body_points: int = 5  #: sample points per link for the body profile
     speed_backoff: float = 2e-4  #: relative margin on speed limits inside the OCP
     torque_weight: float = 1e-4  #: weight (s) of mean squared scaled torque: picks a smooth optimum
-    max_iter: int = 400  #: IPOPT iteration cap (converged solves in the dataset need < 300)
+    max_iter: int = 1000  #: IPOPT iteration cap
     tol: float = 1e-8  #: IPOPT convergence tolerance
     max_cpu_time: float = 60.0  #: per-solve time limit (s); past it the solve is `failed`
     t_max: float = 10.0  #: upper bound on t_f (s)

@@ -54,7 +54,7 @@ def fmt_ms(seconds: float | None) -> str:
 
 
 def fmt_speedup(x: float | None) -> str:
-    return DASH if x is None else f"{x:.3g}x"
+    return DASH if x is None else f"{x:.4g}x"
 
 
 def fmt_gap(gap: float | None) -> str:
