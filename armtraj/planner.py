@@ -322,8 +322,12 @@ class _Projector:
             stretch = ratio / (1 - 1e-3)
             projected = self.project(
                 problem,
-                Guess(projected.t_f * stretch, projected.q, projected.qd / stretch,
-                      projected.tau / stretch**2),
+                Guess(
+                    projected.t_f * stretch,
+                    projected.q,
+                    projected.qd / stretch,
+                    projected.tau / stretch**2,
+                ),
                 replace(cfg, project_stretch=1.0),
             )
         return projected

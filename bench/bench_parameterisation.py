@@ -36,12 +36,22 @@ def main() -> None:
     ]
     ocps: dict = {}
     print(f"{len(arrays['t_f'])} validation trajectories, refinement on {args.n}")
-    print("| parameterisation | size | q error median / p95 (rad) | refine iterations median "
-          "| refine gap median | refine ms median |")
+    print(
+        "| parameterisation | size | q error median / p95 (rad) | refine iterations median "
+        "| refine gap median | refine ms median |"
+    )
     print("|---|---|---|---|---|---|")
     for param in candidates:
-        y = param.encode(arrays["start"], arrays["goal"], arrays["t_f"], arrays["q"],
-                         arrays["qd"], arrays["tau"], vmax, tau_max)
+        y = param.encode(
+            arrays["start"],
+            arrays["goal"],
+            arrays["t_f"],
+            arrays["q"],
+            arrays["qd"],
+            arrays["tau"],
+            vmax,
+            tau_max,
+        )
         errors = []
         for i in range(len(y)):
             g = param.decode(y[i], arrays["start"][i], arrays["goal"][i], vmax, tau_max)
@@ -59,8 +69,10 @@ def main() -> None:
             its.append(r.iterations)
             gaps.append(r.t_f / traj.t_f - 1 if r.status == "ok" else np.nan)
         name = param.kind + (f" K={param.spline_coeffs}" if param.kind == "spline" else "")
-        print(f"| {name} | {param.size} | {np.median(errors):.2e} / {np.percentile(errors, 95):.2e} "
-              f"| {np.median(its):.0f} | {np.nanmedian(gaps):+.2e} | {1e3 * np.median(times):.0f} |")
+        print(
+            f"| {name} | {param.size} | {np.median(errors):.2e} / {np.percentile(errors, 95):.2e} "
+            f"| {np.median(its):.0f} | {np.nanmedian(gaps):+.2e} | {1e3 * np.median(times):.0f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -86,30 +86,49 @@ def main() -> None:
             "gap_median_pct": 100 * pct(gaps, 50),
             "gap_p95_pct": 100 * pct(gaps, 95),
             "plan_batch_ms_per_task": 1e3 * batch_each,
-            "candidate_rejections": {k: sum(k in v for v in viol)
-                                     for k in ("speed", "circle", "body", "goal", "torque")},
+            "candidate_rejections": {
+                k: sum(k in v for v in viol) for k in ("speed", "circle", "body", "goal", "torque")
+            },
         }
         rows.append(row)
 
-    print(f"hera-reach seed {args.seed}: {len(tasks)} tasks, {len(solvable)} solved by the exact "
-          f"{args.starts}-start reference")
-    print(f"exact cold single start: median {1e3 * cold_median:.1f} ms, "
-          f"p95 {1e3 * pct(cold, 95):.1f} ms")
-    print("| mode | verified % | without fallback % | median ms | p95 ms | speed-up vs exact | "
-          "gap median % | gap p95 % | plan_batch ms/task |")
+    print(
+        f"hera-reach seed {args.seed}: {len(tasks)} tasks, {len(solvable)} solved by the exact "
+        f"{args.starts}-start reference"
+    )
+    print(
+        f"exact cold single start: median {1e3 * cold_median:.1f} ms, "
+        f"p95 {1e3 * pct(cold, 95):.1f} ms"
+    )
+    print(
+        "| mode | verified % | without fallback % | median ms | p95 ms | speed-up vs exact | "
+        "gap median % | gap p95 % | plan_batch ms/task |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['mode']} | {r['verified_pct']:.1f} | {r['verified_without_fallback_pct']:.1f} | "
-              f"{r['latency_median_ms']:.1f} | {r['latency_p95_ms']:.1f} | "
-              f"{r['speedup_vs_exact_cold']:.1f}x | {r['gap_median_pct']:.2f} | "
-              f"{r['gap_p95_pct']:.2f} | {r['plan_batch_ms_per_task']:.1f} |")
+        print(
+            f"| {r['mode']} | {r['verified_pct']:.1f} | {r['verified_without_fallback_pct']:.1f} | "
+            f"{r['latency_median_ms']:.1f} | {r['latency_p95_ms']:.1f} | "
+            f"{r['speedup_vs_exact_cold']:.1f}x | {r['gap_median_pct']:.2f} | "
+            f"{r['gap_p95_pct']:.2f} | {r['plan_batch_ms_per_task']:.1f} |"
+        )
     for r in rows:
-        print(f"{r['mode']}: candidates rejected by the fast check, by reason: "
-              f"{r['candidate_rejections']}")
+        print(
+            f"{r['mode']}: candidates rejected by the fast check, by reason: "
+            f"{r['candidate_rejections']}"
+        )
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"cold_median_s": cold_median, "rows": rows, "n": len(tasks),
-                       "solvable": len(solvable)}, f, indent=2)
+            json.dump(
+                {
+                    "cold_median_s": cold_median,
+                    "rows": rows,
+                    "n": len(tasks),
+                    "solvable": len(solvable),
+                },
+                f,
+                indent=2,
+            )
 
 
 if __name__ == "__main__":

@@ -58,7 +58,7 @@ def provenance(command: str) -> dict:
     """The facts a reader needs to rerun this evaluation and to compare timings."""
     return {
         "command": command,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "versions": {"python": platform.python_version(), **{p: _version(p) for p in PACKAGES}},
         "machine": {
             "platform": platform.platform(),

@@ -35,8 +35,22 @@ def dataset(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("data")
     out = root / "tiny"
     res = armtraj(
-        "datagen", "--distribution", "hera-reach", "--n", "24", "--seed", "5", "--out", str(out),
-        "--workers", "1", "--starts", "1", "--shard-size", "8", cwd=root,
+        "datagen",
+        "--distribution",
+        "hera-reach",
+        "--n",
+        "24",
+        "--seed",
+        "5",
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--starts",
+        "1",
+        "--shard-size",
+        "8",
+        cwd=root,
     )
     assert res.returncode == 0, res.stderr
     return out
@@ -47,16 +61,31 @@ def run(dataset, tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("run")
     out = root / "run"
     res = armtraj(
-        "train", "--data", str(dataset), "--out", str(out), "epochs=25", "width=32",
-        "circle_width=16", "batch_size=8", "lr=3e-3", cwd=root,
+        "train",
+        "--data",
+        str(dataset),
+        "--out",
+        str(out),
+        "epochs=25",
+        "width=32",
+        "circle_width=16",
+        "batch_size=8",
+        "lr=3e-3",
+        cwd=root,
     )
     assert res.returncode == 0, res.stderr
     return out
 
 
 def test_training_writes_the_run_and_the_loss_falls(run):
-    for name in ("config.json", "command.txt", "metrics.jsonl", "loss.png",
-                 "checkpoint/model.json", "checkpoint/model.safetensors"):
+    for name in (
+        "config.json",
+        "command.txt",
+        "metrics.jsonl",
+        "loss.png",
+        "checkpoint/model.json",
+        "checkpoint/model.safetensors",
+    ):
         assert (run / name).exists(), name
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["train_loss"] < 0.8 * rows[0]["train_loss"]
@@ -80,8 +109,9 @@ def test_training_resumes_to_the_same_weights(dataset, tmp_path):
 
 
 def test_train_rejects_bad_input(dataset, tmp_path):
-    res = armtraj("train", "--data", str(dataset), "--out", str(tmp_path / "r"), "nope=1",
-                  cwd=tmp_path)
+    res = armtraj(
+        "train", "--data", str(dataset), "--out", str(tmp_path / "r"), "nope=1", cwd=tmp_path
+    )
     assert res.returncode == 2 and "nope" in res.stderr and "Traceback" not in res.stderr
     res = armtraj("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), cwd=tmp_path)
     assert res.returncode == 2 and "Traceback" not in res.stderr
@@ -109,8 +139,10 @@ def test_each_mode_returns_a_checked_trajectory(run, mode):
         assert set(traj.extra["stages"]) >= {"predict_s", "check_s"}
         if traj.status == "ok":  # whatever produced it, the reference verifier agrees
             assert verify(problem, traj).feasible
-            assert traj.method in ({mode if mode == "raw" else mode + "ed"} | {"fallback-exact",
-                                   "projected", "refined"})
+            assert traj.method in (
+                {mode if mode == "raw" else mode + "ed"}
+                | {"fallback-exact", "projected", "refined"}
+            )
         else:
             assert traj.extra["fallback"]  # only the exact fallback may give up, honestly
         assert traj.extra["fallback"] == (traj.method == "fallback-exact")
@@ -151,7 +183,9 @@ def test_fast_check_is_never_looser_than_the_verifier(dataset):
             continue
         checker = FastChecker(problem.arm, traj.n_intervals)
         for scale in (1.0, 1.0005, 1.002, 1.01):  # near misses on both sides
-            t = replace(traj, tau=traj.tau * scale * (1 + 1e-3 * rng.standard_normal(traj.tau.shape)))
+            t = replace(
+                traj, tau=traj.tau * scale * (1 + 1e-3 * rng.standard_normal(traj.tau.shape))
+            )
             if checker.check(problem, t).feasible:
                 assert verify(problem, t).feasible
             checked += 1
@@ -161,8 +195,9 @@ def test_fast_check_is_never_looser_than_the_verifier(dataset):
 def test_plan_cli(run, tmp_path):
     problem = _tasks(34, 1)[0]
     problem.save(tmp_path / "p.json")
-    res = armtraj("plan", "p.json", "-o", "t.json", "--model", str(run), "--plot", "f.png",
-                  cwd=tmp_path)
+    res = armtraj(
+        "plan", "p.json", "-o", "t.json", "--model", str(run), "--plot", "f.png", cwd=tmp_path
+    )
     assert res.returncode in (0, 1), res.stderr
     out = json.loads(res.stdout)
     assert (tmp_path / "t.json").exists() and (tmp_path / "f.png").exists()
