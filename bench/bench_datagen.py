@@ -89,7 +89,12 @@ def run(args: argparse.Namespace, workers: int, n: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--distribution", default="hera-reach")
-    parser.add_argument("--n", type=int, default=48, help="tasks of the rate runs and large size")
+    parser.add_argument(
+        "--n",
+        type=int,
+        default=120,
+        help="tasks of the rate runs and large size (enough to amortise each worker's OCP builds)",
+    )
     parser.add_argument("--small", type=int, default=12, help="tasks of the small memory run")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--starts", type=int, default=1)
