@@ -18,6 +18,7 @@ import numpy as np
 from armtraj.datagen.dataset import load_arrays, load_record
 from armtraj.models.parameterisation import Parameterisation
 from armtraj.ocp import MinTimeOCP, OCPConfig, Structure
+from armtraj.train.loop import prepare
 
 
 def main() -> None:
@@ -26,7 +27,6 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=20, help="tasks for the refinement test")
     args = ap.parse_args()
     arrays = load_arrays(args.data, "val")
-    _, first, _ = load_record(args.data, int(arrays["index"][0]))
     problem0, _, _ = load_record(args.data, int(arrays["index"][0]))
     arm = problem0.arm
     vmax, tau_max = np.asarray(arm.velocity_limit), np.asarray(arm.torque_limit)
@@ -42,16 +42,7 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|")
     for param in candidates:
-        y = param.encode(
-            arrays["start"],
-            arrays["goal"],
-            arrays["t_f"],
-            arrays["q"],
-            arrays["qd"],
-            arrays["tau"],
-            vmax,
-            tau_max,
-        )
+        y = prepare(arrays, param, vmax, tau_max)[3]  # the training targets, as in training
         errors = []
         for i in range(len(y)):
             g = param.decode(y[i], arrays["start"][i], arrays["goal"][i], vmax, tau_max)
