@@ -4,11 +4,13 @@
 
 1. **predict**: the network maps the task to a trajectory on the OCP grid (one forward pass).
 2. **raw** returns the prediction as it is (the network's own trajectory, t_f and torques).
-   **project** makes it dynamically exact: a Gauss-Newton projection (minimum-norm steps onto
-   the collocation equations and boundary conditions, t_f fixed at the prediction stretched by
-   ``project_stretch``), torques clipped to their limits. **refine** warm-starts the exact OCP
-   (a solver built once per structure and reused) from the projected prediction and runs at
-   most ``refine_iterations`` IPOPT iterations.
+   **project** keeps the prediction's path and makes the rest exact: a smooth spline is fitted
+   to the predicted path, retimed time-optimally within the torque, speed and tool-speed
+   limits (`armtraj.retime`), then made dynamically exact by a Gauss-Newton projection
+   (minimum-norm steps onto the collocation equations and boundary conditions, t_f fixed),
+   with t_f stretched where the check finds the speed above its limit between knots.
+   **refine** warm-starts the exact OCP (a solver built once per structure and reused) from
+   the projected trajectory and runs at most ``refine_iterations`` IPOPT iterations.
 3. **check**: the fast checker (`armtraj.fastcheck`), stricter than the reference verifier.
 4. **fall back**: a candidate that fails the check is replaced by the exact multi-start
    solution (``method: fallback-exact``), which is itself verified.
@@ -30,7 +32,9 @@ import numpy as np
 
 from armtraj.fastcheck import FastChecker
 from armtraj.ocp import Guess, MinTimeOCP, OCPConfig, Structure
+from armtraj.path import PathConfig, clear_path, fit_path
 from armtraj.problem import Problem
+from armtraj.retime import RetimeConfig, Retimer
 from armtraj.trajectory import Trajectory
 
 MODES = ("raw", "project", "refine")
@@ -41,13 +45,15 @@ class PlannerConfig:
     """How the planner turns a prediction into a checked trajectory."""
 
     refine_iterations: int = 40  #: IPOPT iteration cap in refine mode
-    project_iterations: int = 3  #: Gauss-Newton steps in projection
+    project_iterations: int = 6  #: Gauss-Newton steps in projection (fewer once converged)
     project_stretch: float = 1.003  #: t_f stretch before projection: margin on speed limits
     fallback_starts: int = 4  #: multi-start count of the exact fallback
     fallback: bool = True  #: fall back to the exact solver when the check fails
     torch_threads: int = 1  #: the network is small: threads cost more than they save
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
+    path: PathConfig = PathConfig()  #: the predicted path: spline fit and circle clearing
+    retime: RetimeConfig = RetimeConfig()  #: time-optimal retiming of the predicted path
 
     def __post_init__(self) -> None:
         if self.refine_iterations < 1 or self.project_iterations < 0 or self.fallback_starts < 1:
@@ -80,6 +86,7 @@ class Planner:
         self._ocps: dict[Structure, MinTimeOCP] = {}
         self._checkers: dict[Any, FastChecker] = {}
         self._projectors: dict[Structure, _Projector] = {}
+        self._retimers: dict[Any, Retimer] = {}
 
     # -- building blocks, cached per structure ---------------------------------------------
     def _ocp(self, problem: Problem) -> MinTimeOCP:
@@ -95,6 +102,12 @@ class Planner:
         if key not in self._checkers:
             self._checkers[key] = FastChecker(problem.arm, self.param.N)
         return self._checkers[key]
+
+    def _retimer(self, problem: Problem) -> Retimer:
+        key = replace(problem.arm, joint_limits=None)
+        if key not in self._retimers:
+            self._retimers[key] = Retimer(problem.arm, self.config.retime)
+        return self._retimers[key]
 
     def _projector(self, problem: Problem) -> _Projector:
         key = Structure.of(problem)
@@ -163,30 +176,44 @@ class Planner:
 
     def _finish(self, problem: Problem, guess: Guess, mode: str, predict_s: float) -> Trajectory:
         stages: dict[str, float] = {"predict_s": predict_s}
-        t0 = time.perf_counter()
         iterations = 0
         if mode == "raw":
             cand = _trajectory(guess, "raw")
+            report = self._timed_check(problem, cand, stages)
         else:
+            t0 = time.perf_counter()
+            cfg = self.config.path
+            path = fit_path(guess, cfg)
+            path = clear_path(path, problem.arm, problem.circles_array, problem.clearance, cfg)
+            retimed = self._retimer(problem).retime(problem, path, self.param.N)
+            stages["retime_s"] = time.perf_counter() - t0
             projector = self._projector(problem)
-            if mode == "refine":  # the solver handles the limits: start from the plain projection
-                projected = projector.project(problem, guess, self.config)
-            else:
-                projected = projector.project_within_speeds(problem, guess, self.config)
-            stages["project_s"] = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            projected = projector.project_within_limits(problem, retimed or guess, self.config)
+            stages["project_s"] = time.perf_counter() - t1
             cand = _trajectory(projected, "projected")
             if mode == "refine":
-                t1 = time.perf_counter()
+                t2 = time.perf_counter()
                 # Circles far from the predicted path cannot become active in a few
                 # iterations: refine without them (a smaller NLP); the check sees them all.
                 near = _near_circles(problem, projected.q, self.config.prune_distance)
                 cand = self._ocp(near).solve(near, projected)
                 iterations = cand.iterations
                 cand.method = "refined"
-                stages["refine_s"] = time.perf_counter() - t1
-        t2 = time.perf_counter()
-        report = self._checker(problem).check(problem, cand) if cand.n_intervals else None
-        stages["check_s"] = time.perf_counter() - t2
+                stages["refine_s"] = time.perf_counter() - t2
+            report = self._timed_check(problem, cand, stages)
+            if mode == "project" and report is not None and report.reason == "speed":
+                # The speed rose above its limit between knots: stretch t_f by the excess.
+                t3 = time.perf_counter()
+                stretch = report.speed_ratio / (1 - 2e-3)
+                projected = projector.project_within_limits(
+                    problem,
+                    _stretched(projected, stretch),
+                    replace(self.config, project_stretch=1.0),
+                )
+                cand = _trajectory(projected, "projected")
+                stages["project_s"] += time.perf_counter() - t3
+                report = self._timed_check(problem, cand, stages)
         passed = report is not None and report.feasible
         if mode == "refine" and cand.status != "ok" and passed:
             cand.status = "ok"  # the iteration cap ended IPOPT, but the iterate is feasible
@@ -226,6 +253,18 @@ class Planner:
             }
         )
         return exact
+
+    def _timed_check(self, problem: Problem, cand: Trajectory, stages: dict[str, float]):
+        """The fast check of a candidate (None for an empty one); its time adds to check_s."""
+        began = time.perf_counter()
+        report = self._checker(problem).check(problem, cand) if cand.n_intervals else None
+        stages["check_s"] = stages.get("check_s", 0.0) + time.perf_counter() - began
+        return report
+
+
+def _stretched(guess: Guess, stretch: float) -> Guess:
+    """The same path run ``stretch`` times slower (speeds / stretch, torques ~ / stretch^2)."""
+    return Guess(guess.t_f * stretch, guess.q, guess.qd / stretch, guess.tau / stretch**2)
 
 
 def _near_circles(problem: Problem, q: np.ndarray, distance: float) -> Problem:
@@ -283,10 +322,18 @@ class _Projector:
         self._pattern = (np.asarray(sp.row()), np.asarray(sp.colind()), (sp.size1(), sp.size2()))
         self.n_free_x = 2 * n * (K - 1)
 
-    def project(self, problem: Problem, guess: Guess, cfg: PlannerConfig) -> Guess:
+    def _linearise(self, X: np.ndarray, U: np.ndarray, t_f: float):
+        """Residual, Jacobian and the factorised J J^T at one point."""
         from scipy.sparse import csc_matrix
         from scipy.sparse.linalg import splu
 
+        r, jac = self._f(X, U, t_f)
+        rows, colind, shape = self._pattern
+        J = csc_matrix((np.asarray(jac.nonzeros()), rows, colind), shape=shape)
+        return np.asarray(r).ravel(), J, splu(csc_matrix(J @ J.T) + self._ridge)
+
+    def project(self, problem: Problem, guess: Guess, cfg: PlannerConfig) -> tuple[Guess, float]:
+        """The projected guess and the largest collocation residual left."""
         ocp, n = self.ocp, self.ocp.n
         tau_max = np.asarray(problem.arm.torque_limit)
         t_f = guess.t_f * cfg.project_stretch
@@ -295,40 +342,45 @@ class _Projector:
         X[:, 0] = np.concatenate([problem.start, np.zeros(n)])
         X[:, -1] = np.concatenate([problem.goal, np.zeros(n)])
         U = np.clip(guess.tau / tau_max, -1, 1).T
-        lu = J = None
+        J = lu = None
+        previous = np.inf
         for _ in range(cfg.project_iterations):
-            if lu is None:  # chord method: one Jacobian and one factorisation per projection
-                r, jac = self._f(X, U, t_f)
-                rows, colind, shape = self._pattern
-                J = csc_matrix((np.asarray(jac.nonzeros()), rows, colind), shape=shape)
-                lu = splu(csc_matrix(J @ J.T) + self._ridge)
-            else:
-                r = self._residual(X, U, t_f)
-            step = J.T @ lu.solve(np.asarray(r).ravel())
+            try:
+                if lu is None:
+                    r, J, lu = self._linearise(X, U, t_f)
+                else:  # chord method: reuse the factorisation while it converges fast
+                    r = np.asarray(self._residual(X, U, t_f)).ravel()
+                    if np.max(np.abs(r)) > 0.1 * previous:
+                        r, J, lu = self._linearise(X, U, t_f)
+            except RuntimeError:  # a singular factor: a guess too far off to project
+                return guess, np.inf
+            previous = float(np.max(np.abs(r)))
+            if previous < 1e-11:
+                break
+            step = J.T @ lu.solve(r)
             X[:, 1:-1] -= step[: self.n_free_x].reshape(X.shape[1] - 2, 2 * n).T
             U = np.clip(U - step[self.n_free_x :].reshape(U.shape[1], n).T, -1, 1)
         knots = X[:, :: ocp.M].T
-        return Guess(t_f, knots[:, :n], knots[:, n:], U.T * tau_max)
+        if previous >= 1e-11:  # the loop ended on a step: measure where it landed
+            previous = float(np.max(np.abs(np.asarray(self._residual(X, U, t_f)))))
+        return Guess(t_f, knots[:, :n], knots[:, n:], U.T * tau_max), previous
 
-    def project_within_speeds(self, problem: Problem, guess: Guess, cfg: PlannerConfig) -> Guess:
-        """Project; where node speeds still exceed the limits, stretch t_f by the excess and
-        project again (speeds scale with 1 / t_f; the projection keeps the dynamics exact)."""
+    def project_within_limits(self, problem: Problem, guess: Guess, cfg: PlannerConfig) -> Guess:
+        """Project; where the torque limits stall the projection (a torque clipped at its
+        limit leaves the dynamics unmet) or node speeds exceed their limits, stretch t_f and
+        project again: speeds scale with 1 / t_f and torques roughly with 1 / t_f^2."""
         vmax = np.asarray(problem.arm.velocity_limit)
-        projected = self.project(problem, guess, cfg)
+        projected, residual = self.project(problem, guess, cfg)
         for _ in range(cfg.speed_rounds):
             ratio = float(np.max(np.abs(projected.qd) / vmax))
-            if ratio <= 1 - 1e-3:
+            if residual > 1e-8:
+                stretch = 1.01  # 2% torque headroom
+            elif ratio > 1 - 1e-3:
+                stretch = ratio / (1 - 1e-3)
+            else:
                 break
-            stretch = ratio / (1 - 1e-3)
-            projected = self.project(
-                problem,
-                Guess(
-                    projected.t_f * stretch,
-                    projected.q,
-                    projected.qd / stretch,
-                    projected.tau / stretch**2,
-                ),
-                replace(cfg, project_stretch=1.0),
+            projected, residual = self.project(
+                problem, _stretched(projected, stretch), replace(cfg, project_stretch=1.0)
             )
         return projected
 

@@ -31,6 +31,7 @@ class VerifyConfig:
     rtol: float = 1e-10  #: relative tolerance of the adaptive integrator (<= 1e-9)
     atol: float = 1e-10  #: absolute tolerance
     points_per_interval: int = 21  #: check points per interval, end points included (>= 20)
+    runaway_ratio: float = 50.0  #: |qd| / limit at which the simulation stops: infeasible anyway
 
     def __post_init__(self) -> None:
         if self.rtol > 1e-9:
@@ -64,6 +65,7 @@ def simulate(problem: Problem, traj: Trajectory, cfg: VerifyConfig | None = None
     cfg = cfg or VerifyConfig()
     model = problem.arm.model
     n = problem.arm.n
+    vmax = np.asarray(problem.arm.velocity_limit, float)
     x = np.concatenate([np.asarray(problem.start, float), np.zeros(n)])
     times, states = [], []
     for k in range(traj.n_intervals):
@@ -86,6 +88,12 @@ def simulate(problem: Problem, traj: Trajectory, cfg: VerifyConfig | None = None
         x = sol.y[:, -1]
         if not np.all(np.isfinite(x)):
             raise FloatingPointError(f"state diverged in interval {k}")
+        # A runaway arm is infeasible whatever follows, and integrating it to rtol 1e-10
+        # would take minutes.
+        if np.max(np.abs(x[n:]) / vmax) > cfg.runaway_ratio:
+            raise FloatingPointError(
+                f"speed ran away in interval {k} (over {cfg.runaway_ratio:g}x the limit)"
+            )
     return np.concatenate(times), np.concatenate(states)
 
 

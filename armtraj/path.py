@@ -1,0 +1,142 @@
+"""Smooth collision-free paths from a predicted trajectory.
+
+The planner keeps the network's *path* and recomputes its timing (`armtraj.retime`). Here the
+path is made fit for that: a clamped cubic B-spline fitted to the predicted knots (the raw
+knots carry noise of a few centiradians, and a path through them would wiggle and lose time
+at every wiggle), pushed out of the circles it cuts by a few Gauss-Newton steps on its
+coefficients, and reparametrised by arc length for the retiming.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import BSpline
+
+from armtraj.arm import Arm, joint_positions_np
+from armtraj.ocp import Guess
+
+
+@dataclass(frozen=True)
+class PathConfig:
+    """How a predicted trajectory becomes a path."""
+
+    coefficients: int = 16  #: B-spline coefficients per joint
+    speed_weight: float = 0.05  #: weight of the predicted speeds against the angles in the fit
+    clear_samples: int = 64  #: path samples checked against the circles
+    clear_iterations: int = 8  #: Gauss-Newton steps pushing the path out of circles
+    clear_margin: float = 0.002  #: m, aimed for beyond the task's clearance
+    clear_step: float = 0.1  #: rad, largest change of a coefficient per step
+
+    def __post_init__(self) -> None:
+        if self.coefficients < 5:
+            raise ValueError("PathConfig.coefficients: at least 5")
+        if self.clear_samples < 2 or self.clear_iterations < 0 or self.clear_margin < 0:
+            raise ValueError("PathConfig: samples >= 2, iterations and margin >= 0")
+
+
+def fit_path(guess: Guess, config: PathConfig) -> BSpline:
+    """A clamped cubic B-spline q(s), s in [0, 1] the prediction's normalised time, fitted by
+    least squares to the knot angles and (scaled) speeds and pinned at rest at both ends."""
+    q, qd = np.asarray(guess.q, float), np.asarray(guess.qd, float)
+    s = np.linspace(0.0, 1.0, len(q))
+    m = config.coefficients
+    knots = np.concatenate([[0.0] * 3, np.linspace(0.0, 1.0, m - 2), [1.0] * 3])
+    basis = BSpline(knots, np.eye(m), 3)
+    B0, B1 = basis(s), basis(s, 1)
+    ctrl = np.zeros((m, q.shape[1]))
+    ctrl[:2], ctrl[-2:] = q[0], q[-1]  # equal end pairs: zero slope at both rests
+    free = slice(2, m - 2)
+    w = config.speed_weight
+    lhs = np.concatenate([B0[:, free], w * B1[:, free]])
+    rhs = np.concatenate([q - B0 @ ctrl, w * (guess.t_f * qd - B1 @ ctrl)])
+    ctrl[free] = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    return BSpline(knots, ctrl, 3)
+
+
+def clear_path(
+    path: BSpline, arm: Arm, circles: np.ndarray, clearance: float, config: PathConfig
+) -> BSpline:
+    """The path with its interior coefficients moved (least change, Gauss-Newton on the
+    violated samples) until every sampled pose clears every circle by ``clearance`` plus the
+    margin; the ends stay pinned. Unchanged when it already does."""
+    circles = np.asarray(circles, float).reshape(-1, 3)
+    if not len(circles) or config.clear_iterations == 0:
+        return path
+    m = len(path.c)
+    basis = BSpline(path.t, np.eye(m), 3)(np.linspace(0.0, 1.0, config.clear_samples))
+    B0 = basis[:, 2 : m - 2]  # the free coefficients' columns
+    ctrl = np.array(path.c, float)
+    target = clearance + config.clear_margin
+    for _ in range(config.clear_iterations):
+        gaps, grad = circle_gaps_with_gradient(arm, basis @ ctrl, circles)
+        need = target - gaps  # (S, n, C)
+        hit = np.argwhere(need > 0)
+        if not len(hit):
+            break
+        i = hit[:, 0]
+        # d gap / d ctrl[f, j] = B0[i, f] * d gap / d q_j
+        G = (B0[i, :, None] * grad[i, hit[:, 1], hit[:, 2], None, :]).reshape(len(hit), -1)
+        # Damped least-change step (neighbouring samples give near-parallel rows), capped:
+        # the linearisation holds only near the path.
+        GG = G @ G.T
+        damping = 1e-3 * float(np.mean(np.diag(GG))) + 1e-12
+        step = G.T @ np.linalg.solve(GG + damping * np.eye(len(hit)), need[tuple(hit.T)])
+        step *= min(1.0, config.clear_step / max(float(np.max(np.abs(step))), 1e-12))
+        ctrl[2 : m - 2] += step.reshape(m - 4, -1)
+    return BSpline(path.t, ctrl, 3)
+
+
+def circle_gaps_with_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray):
+    """Link-to-circle gaps (S, n, C) as `armtraj.geometry.circle_gaps`, and their gradients
+    with respect to q (S, n, C, n)."""
+    q = np.asarray(q, float)
+    S, n = q.shape
+    p = joint_positions_np(arm, q)  # (S, n+1, 2)
+    phi = np.cumsum(q, axis=1)
+    perp = np.stack([-np.sin(phi), np.cos(phi)], axis=-1) * np.asarray(arm.lengths)[:, None]
+    # dP[k, j] = d(joint k position)/d q_j = sum over links i in [j, k) of L_i perp_i
+    dP = np.zeros((S, n + 1, n, 2))
+    for k in range(1, n + 1):
+        for j in range(k):
+            dP[:, k, j] = perp[:, j:k].sum(axis=1)
+    a, b = p[:, :-1, None, :], p[:, 1:, None, :]  # (S, n, 1, 2)
+    centre = circles[None, None, :, :2]
+    ab = b - a
+    lam = np.clip(np.sum((centre - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-18), 0, 1)
+    closest = a + lam[..., None] * ab
+    offset = closest - centre
+    dist = np.linalg.norm(offset, axis=-1)
+    normal = offset / np.maximum(dist, 1e-12)[..., None]  # (S, n, C, 2)
+    da, db = dP[:, :-1], dP[:, 1:]  # (S, n, n_q, 2)
+    dclosest = (1 - lam)[..., None, None] * da[:, :, None] + lam[..., None, None] * db[:, :, None]
+    grad = np.einsum("slcd,slcjd->slcj", normal, dclosest)
+    return dist - circles[None, None, :, 2], grad
+
+
+class ArcPath:
+    """A path q(s), s in [0, 1], reparametrised by its joint-space arc length sigma.
+
+    A predicted path starts and ends at rest, so q'(s) vanishes there and sdot^2 would be
+    unbounded; by arc length |dq/dsigma| = 1 everywhere and both rests are sdot = 0.
+    """
+
+    def __init__(self, path: BSpline, samples: int = 400):
+        self.path = path
+        self._s = np.linspace(0.0, 1.0, samples + 1)
+        speed = np.linalg.norm(path(self._s, 1), axis=1)
+        self._sigma = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]))]) / samples
+        self.length = float(self._sigma[-1])
+        self._eps = 0.5 / samples  # the direction at a rest: taken just inside the path
+
+    def derivatives(self, sigma: np.ndarray):
+        """q, dq/dsigma and d2q/dsigma2 at the given arc lengths."""
+        s = np.interp(sigma, self._sigma, self._s)
+        q = self.path(s)
+        s_in = np.clip(s, self._eps, 1.0 - self._eps)
+        d1, d2 = self.path(s_in, 1), self.path(s_in, 2)
+        norm2 = np.maximum(np.sum(d1 * d1, axis=1, keepdims=True), 1e-18)
+        unit = d1 / np.sqrt(norm2)
+        curvature = (d2 - np.sum(unit * d2, axis=1, keepdims=True) * unit) / norm2
+        return q, unit, curvature

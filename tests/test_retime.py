@@ -1,0 +1,139 @@
+"""Paths from predictions and their time-optimal retiming (armtraj.path, armtraj.retime)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from armtraj.arm import Arm
+from armtraj.exact import solve
+from armtraj.geometry import circle_gaps
+from armtraj.ocp import Guess
+from armtraj.paper import load_case
+from armtraj.path import ArcPath, PathConfig, circle_gaps_with_gradient, clear_path, fit_path
+from armtraj.problem import Problem
+from armtraj.retime import RetimeConfig, Retimer
+
+
+@pytest.fixture(scope="module")
+def case1():
+    problem = load_case(1)
+    return problem, solve(problem, starts=1)
+
+
+def _guess(traj) -> Guess:
+    return Guess(traj.t_f, traj.q, traj.qd, traj.tau)
+
+
+def test_retiming_the_optimal_path_recovers_the_optimal_time(case1):
+    # The optimum is the fastest timing of its own path: retiming that path (through the spline
+    # fit, with no margins) must land within the two discretisations' difference of its t_f.
+    problem, exact = case1
+    assert exact.status == "ok"
+    retimer = Retimer(problem.arm, RetimeConfig(torque_margin=0.0, speed_margin=0.0))
+    retimed = retimer.retime(problem, fit_path(_guess(exact), PathConfig()), exact.n_intervals)
+    assert retimed is not None
+    assert retimed.t_f == pytest.approx(exact.t_f, rel=0.01)
+
+
+def test_retimed_trajectory_respects_the_limits_and_rests_at_both_ends(case1):
+    problem, exact = case1
+    cfg = RetimeConfig()
+    retimed = Retimer(problem.arm, cfg).retime(
+        problem, fit_path(_guess(exact), PathConfig()), exact.n_intervals
+    )
+    vmax, tau_max = np.asarray(problem.arm.velocity_limit), np.asarray(problem.arm.torque_limit)
+    assert np.max(np.abs(retimed.qd) / vmax) <= 1.0
+    assert np.max(np.abs(retimed.tau) / tau_max) <= 1.0
+    assert np.allclose(retimed.qd[[0, -1]], 0.0)
+    assert np.allclose(retimed.q[0], problem.start) and np.allclose(retimed.q[-1], problem.goal)
+    # The same path made slower is retimed to the same speed: the timing is the path's own.
+    slow = Guess(exact.t_f * 3, exact.q, exact.qd / 3, exact.tau / 9)
+    again = Retimer(problem.arm, cfg).retime(problem, fit_path(slow, PathConfig()), 50)
+    assert again.t_f == pytest.approx(retimed.t_f, rel=1e-3)
+
+
+def test_a_tool_speed_limit_slows_the_retimed_motion(case1):
+    problem, exact = case1
+    path = fit_path(_guess(exact), PathConfig())
+    free = Retimer(problem.arm).retime(problem, path, 50)
+    slow = replace(problem, tool_speed_limit=0.2)
+    limited = Retimer(problem.arm).retime(slow, path, 50)
+    assert limited.t_f > free.t_f
+    from armtraj.arm import tool_velocity_np
+
+    assert (
+        np.max(np.linalg.norm(tool_velocity_np(problem.arm, limited.q, limited.qd), axis=1)) <= 0.2
+    )
+
+
+def test_a_pose_that_gravity_pulls_harder_than_the_motors_hold_cannot_be_retimed():
+    arm = Arm(
+        lengths=(0.3, 0.3),
+        com=(0.15, 0.15),
+        mass=(1.0, 1.0),
+        inertia=(0.01, 0.01),
+        torque_limit=(0.5, 0.5),  # < the 1.3 N m that gravity needs at the horizontal
+        velocity_limit=(3.0, 3.0),
+        gravity=9.81,
+    )
+    problem = Problem(arm=arm, start=(0.0, 0.0), goal=(0.4, 0.0), body=None)
+    line = np.linspace(problem.start, problem.goal, 51)
+    guess = Guess(1.0, line, np.zeros_like(line), np.zeros((50, 2)))
+    assert Retimer(arm).retime(problem, fit_path(guess, PathConfig()), 50) is None
+
+
+def test_arc_length_parametrisation_has_unit_speed():
+    line = np.linspace([0.0, 0.0], [0.3, -0.4], 51)
+    t = np.linspace(0, 1, 51)
+    curve = line + 0.05 * np.sin(np.pi * t)[:, None]
+    path = fit_path(
+        Guess(1.0, curve, np.gradient(curve, t, axis=0), np.zeros((50, 2))), PathConfig()
+    )
+    arc = ArcPath(path)
+    _, unit, _ = arc.derivatives(np.linspace(0, arc.length, 30))
+    assert np.allclose(np.linalg.norm(unit, axis=1), 1.0)
+    assert arc.length >= 0.5  # at least the chord
+
+
+def test_circle_gap_gradient_matches_geometry_and_finite_differences():
+    arm = load_case(1).arm
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-2, 2, (7, 2))
+    circles = np.array([[0.1, 0.15, 0.02], [-0.12, 0.2, 0.03]])
+    gaps, grad = circle_gaps_with_gradient(arm, q, circles)
+    np.testing.assert_allclose(gaps, circle_gaps(arm, q, circles), atol=1e-12)
+    eps = 1e-7
+    for j in range(2):
+        dq = np.zeros_like(q)
+        dq[:, j] = eps
+        numeric = (circle_gaps(arm, q + dq, circles) - circle_gaps(arm, q - dq, circles)) / (
+            2 * eps
+        )
+        np.testing.assert_allclose(grad[..., j], numeric, atol=1e-6)
+
+
+def test_clearing_pushes_a_path_out_of_a_circle_it_cuts_and_leaves_a_clear_one_alone(case1):
+    problem, exact = case1
+    cfg = PathConfig()
+    path = fit_path(_guess(exact), cfg)
+    s = np.linspace(0, 1, 400)
+    # a circle that the tool tip cuts by 3 mm at the path's midpoint pose: a local repair
+    # (a circle in the middle of the swept area needs another route, which is the fallback's)
+    from armtraj.arm import joint_positions_np
+
+    mid = joint_positions_np(problem.arm, path(0.5))
+    along = (mid[2] - mid[1]) / np.linalg.norm(mid[2] - mid[1])
+    centre = mid[2] + 0.007 * along
+    circles = np.array([[centre[0], centre[1], 0.01]])
+    assert circle_gaps(problem.arm, path(s), circles).min() < 0
+    cleared = clear_path(path, problem.arm, circles, problem.clearance, cfg)
+    assert circle_gaps(problem.arm, cleared(s), circles).min() >= problem.clearance * 0.9
+    np.testing.assert_allclose(cleared(np.array([0.0, 1.0])), path(np.array([0.0, 1.0])))
+    far = np.array([[1.0, 1.0, 0.01]])
+    assert clear_path(path, problem.arm, far, problem.clearance, cfg) is not None
+    np.testing.assert_array_equal(
+        clear_path(path, problem.arm, far, problem.clearance, cfg).c, path.c
+    )
