@@ -174,9 +174,18 @@ def sampled_body_gap(arm: Arm, q: np.ndarray, problem: Problem, samples: int) ->
     p = joint_positions_np(arm, q)  # (T, n+1, 2)
     a, b = p[:, :-1].copy(), p[:, 1:]
     a[:, 0] = (b[:, 0] - a[:, 0]) / arm.lengths[0] * MOUNT_RADIUS
-    s = np.linspace(0.0, 1.0, samples)[:, None]
-    pts = a[:, :, None, :] + s * (b - a)[:, :, None, :]  # (T, n, S, 2)
     lo, hi = body.x_range
+    # Links wholly above the profile's top or beside its x range need no sampling: a straight
+    # link's lowest point is an end, so min(y) - top is a lower bound of its gap.
+    above = np.minimum(a[..., 1], b[..., 1]) - body.max_height()
+    beside = (np.maximum(a[..., 0], b[..., 0]) < lo) | (np.minimum(a[..., 0], b[..., 0]) > hi)
+    gap = np.where(beside, np.inf, above)  # (T, n)
+    rows = np.flatnonzero(~((above > _NEAR) | beside).all(axis=1))
+    if not len(rows):
+        return float(gap.min())
+    a, b = a[rows], b[rows]
+    s = np.linspace(0.0, 1.0, samples)[:, None]
+    pts = a[:, :, None, :] + s * (b - a)[:, :, None, :]  # (R, n, S, 2)
     dx = (b - a)[..., 0]
     with np.errstate(divide="ignore", invalid="ignore"):
         s_edge = np.stack([(lo - a[..., 0]) / dx, (hi - a[..., 0]) / dx], axis=-1)
@@ -185,10 +194,11 @@ def sampled_body_gap(arm: Arm, q: np.ndarray, problem: Problem, samples: int) ->
     pts = np.concatenate([pts, edge], axis=2)
     x, y = pts[..., 0], pts[..., 1]
     inside = (x >= lo - 1e-12) & (x <= hi + 1e-12)
-    gap = np.where(inside, y - body.height(np.clip(x, lo, hi)), np.inf).min(axis=-1)  # (T, n)
-    near = np.flatnonzero((gap < _NEAR).any(axis=1))
+    coarse = np.where(inside, y - body.height(np.clip(x, lo, hi)), np.inf).min(axis=-1)
+    near = np.flatnonzero((coarse < _NEAR).any(axis=1))
     if len(near):
-        gap[near] = body_gaps(arm, q[near], body)
+        coarse[near] = body_gaps(arm, q[rows[near]], body)
+    gap[rows] = coarse
     return float(gap.min())
 
 

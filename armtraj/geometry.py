@@ -28,6 +28,13 @@ class Body:
     def height(self, x: np.ndarray) -> np.ndarray:
         return np.polyval(np.asarray(self.poly), x)
 
+    def max_height(self) -> float:
+        """The profile's exact maximum on its x range (ends or stationary points)."""
+        lo, hi = self.x_range
+        roots = np.roots(np.polyder(np.asarray(self.poly, float))) if len(self.poly) > 1 else []
+        x = [lo, hi] + [r.real for r in roots if abs(r.imag) < 1e-12 and lo <= r.real <= hi]
+        return float(np.max(self.height(np.asarray(x))))
+
     def to_json(self) -> str | dict:
         if self.name == "hera":
             return "hera"

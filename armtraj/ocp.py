@@ -94,6 +94,7 @@ class Guess:
     tau: np.ndarray  #: N x n
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
+    nodes: np.ndarray | None = None  #: (K+1) x 2n states at every collocation node, if known
 
 
 def _soft_body_height(body: Body, x):
@@ -279,6 +280,12 @@ class MinTimeOCP:
             w[1 + nx : 1 + nx + n * N].reshape(N, n),
         )
 
+    def nodes_of(self, guess: Guess) -> np.ndarray:
+        """The guess's node states: its own where it has them, else interpolated knots."""
+        if guess.nodes is not None and guess.nodes.shape == (self.K + 1, 2 * self.n):
+            return np.array(guess.nodes, float)
+        return self.nodes_from_knots(guess.q, guess.qd)
+
     def nodes_from_knots(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Linear interpolation of knot states onto the RK4 nodes."""
         x = np.concatenate([q, qd], axis=1)
@@ -344,7 +351,7 @@ class MinTimeOCP:
         """Solve one task from one initial guess; never raises for solver failures."""
         lbx, ubx, lbg, ubg, p = self.bounds(problem, speed_backoff)
         u0 = np.clip(guess.tau / np.asarray(problem.arm.torque_limit), -1, 1)
-        x0 = self.nodes_from_knots(guess.q, guess.qd)
+        x0 = self.nodes_of(guess)
         w0 = self.pack(guess.t_f, x0, u0, self.theta_guess(problem, guess.q))
         args = {"x0": np.clip(w0, lbx, ubx), "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": p}
         if guess.lam_x is not None:

@@ -23,11 +23,11 @@ class PathConfig:
     """How a predicted trajectory becomes a path."""
 
     coefficients: int = 16  #: B-spline coefficients per joint
-    speed_weight: float = 0.05  #: weight of the predicted speeds against the angles in the fit
+    speed_weight: float = 0.5  #: weight of the predicted speeds against the angles in the fit
     clear_samples: int = 64  #: path samples checked against the circles
-    clear_iterations: int = 8  #: Gauss-Newton steps pushing the path out of circles
+    clear_iterations: int = 16  #: Gauss-Newton steps pushing the path out of circles
     clear_margin: float = 0.002  #: m, aimed for beyond the task's clearance
-    clear_step: float = 0.1  #: rad, largest change of a coefficient per step
+    clear_step: float = 0.3  #: rad, largest change of a coefficient per step
 
     def __post_init__(self) -> None:
         if self.coefficients < 5:

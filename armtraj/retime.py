@@ -146,29 +146,39 @@ def _reachable_profile(a, b, c, tau_hi, x_max, step) -> np.ndarray | None:
         a, b, c, tau_hi, x_max, step
     )
     G = len(hi)
-    K = np.empty(G)  # largest x from which the goal is still reached at rest
-    K[-1] = 0.0
+    # Scalar loops over Python lists: numpy's per-element overhead would dominate here.
+    tops = [
+        [(s, o) for s, o, use in zip(sl, of, up, strict=True) if use]
+        for sl, of, up in zip(slope.tolist(), offset.tolist(), upper_k.tolist(), strict=True)
+    ]
+    bottoms = [
+        [(s, o) for s, o, use in zip(sl, of, lw, strict=True) if use]
+        for sl, of, lw in zip(slope.tolist(), offset.tolist(), lower_k.tolist(), strict=True)
+    ]
+    hi_l, lo_l, bad_l = hi.tolist(), lo.tolist(), bad.tolist()
+    K = [0.0] * G  # largest x from which the goal is still reached at rest
     for i in range(G - 2, -1, -1):
         k_next = K[i + 1]
-        top = hi[i]
-        bottom = lo[i]
-        for r in np.flatnonzero(upper_k[i]):
-            top = min(top, slope[i, r] * k_next + offset[i, r])
-        for r in np.flatnonzero(lower_k[i]):
-            bottom = max(bottom, slope[i, r] * k_next + offset[i, r])
-        if bad[i] or top < bottom - 1e-9 * max(1.0, abs(top)):
+        top = min([hi_l[i]] + [s * k_next + o for s, o in tops[i]])
+        bottom = max([lo_l[i]] + [s * k_next + o for s, o in bottoms[i]])
+        if bad_l[i] or top < bottom - 1e-9 * max(1.0, abs(top)):
             return None
         K[i] = max(top, 0.0)
     # forward: the largest acceleration whose next x stays controllable
-    x = np.zeros(G)
+    accel_rows = [
+        [(al, be, ga) for al, be, ga in zip(ar, br, gr, strict=True) if al > 1e-12]
+        for ar, br, gr in zip(alpha.tolist(), beta.tolist(), gamma.tolist(), strict=True)
+    ]
+    steps = step.tolist()
+    x = [0.0] * G
     for i in range(G - 1):
         xi = min(x[i], K[i])
-        u = (K[i + 1] - xi) / (2 * step[i])
-        rows = alpha[i] > 1e-12
-        if rows.any():
-            u = min(u, float(np.min((gamma[i, rows] - beta[i, rows] * xi) / alpha[i, rows])))
-        x[i + 1] = min(max(xi + 2 * step[i] * u, 0.0), K[i + 1])
-    return x
+        u = min(
+            [(K[i + 1] - xi) / (2 * steps[i])]
+            + [(ga - be * xi) / al for al, be, ga in accel_rows[i]]
+        )
+        x[i + 1] = min(max(xi + 2 * steps[i] * u, 0.0), K[i + 1])
+    return np.array(x)
 
 
 def _sample(arc: ArcPath, s, x, step, a, b, c, N: int) -> Guess | None:
