@@ -19,6 +19,7 @@ import numpy as np
 
 from armtraj.datagen.distributions import get_distribution
 from armtraj.exact import solve
+from armtraj.ocp import Structure
 from armtraj.planner import MODES, Planner
 from armtraj.verify import verify
 
@@ -39,7 +40,8 @@ def main() -> None:
 
     tasks = get_distribution("hera-reach").samples(args.seed, args.n)
     planner = Planner(args.model)
-    for p in tasks[:8]:  # warm-up: every structure's solvers are built before any timing
+    one_per_structure = {Structure.of(p): p for p in tasks}
+    for p in one_per_structure.values():  # warm-up: every solver is built before any timing
         planner.plan(p, "refine")
         solve(p)
 
@@ -57,11 +59,13 @@ def main() -> None:
 
     rows = []
     for mode in MODES:
-        lat, feas, nofb, gaps, viol = [], [], [], [], []
+        lat, feas, nofb, gaps, viol, stages = [], [], [], [], [], []
         for i, p in enumerate(tasks):
             began = time.perf_counter()
             traj = planner.plan(p, mode)
             lat.append(time.perf_counter() - began)
+            if not traj.extra.get("fallback"):
+                stages.append(traj.extra.get("stages", {}))
             ok = traj.status == "ok" and verify(p, traj).feasible
             fb = bool(traj.extra.get("fallback"))
             if i in solvable:
@@ -82,6 +86,12 @@ def main() -> None:
             "verified_without_fallback_pct": 100 * np.mean(nofb),
             "latency_median_ms": 1e3 * np.median(lat),
             "latency_p95_ms": 1e3 * pct(lat, 95),
+            "latency_median_solvable_ms": 1e3 * pct([lat[i] for i in solvable], 50),
+            "latency_p95_solvable_ms": 1e3 * pct([lat[i] for i in solvable], 95),
+            "stage_median_ms_without_fallback": {
+                k: 1e3 * pct([s.get(k) for s in stages if k in s], 50)
+                for k in sorted({k for s in stages for k in s})
+            },
             "speedup_vs_exact_cold": cold_median / np.median(lat),
             "gap_median_pct": 100 * pct(gaps, 50),
             "gap_p95_pct": 100 * pct(gaps, 95),
@@ -111,6 +121,17 @@ def main() -> None:
             f"{r['latency_median_ms']:.1f} | {r['latency_p95_ms']:.1f} | "
             f"{r['speedup_vs_exact_cold']:.1f}x | {r['gap_median_pct']:.2f} | "
             f"{r['gap_p95_pct']:.2f} | {r['plan_batch_ms_per_task']:.1f} |"
+        )
+    print("| mode | median ms (solved tasks) | p95 ms (solved tasks) | stage medians ms |")
+    print("|---|---|---|---|")
+    for r in rows:
+        stage = ", ".join(
+            f"{k.removesuffix('_s')} {v:.2f}"
+            for k, v in r["stage_median_ms_without_fallback"].items()
+        )
+        print(
+            f"| {r['mode']} | {r['latency_median_solvable_ms']:.1f} | "
+            f"{r['latency_p95_solvable_ms']:.1f} | {stage} |"
         )
     for r in rows:
         print(
