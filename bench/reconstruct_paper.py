@@ -12,14 +12,20 @@ The search (documented in docs/paper.md):
    a JSON-lines file, one line per candidate, so a scan resumes where it stopped.
 2. ``refine``: one candidate's centre slides along its ray from the shoulder, bisecting the
    distance until t_f meets the paper's value.
-3. ``check``: solve the shipped scenario files with and without each circle and print t_f,
-   which circles and whether the body profile are active, and the verifier's verdict.
+3. ``check``: solve the shipped scenario files with and without each circle (and without
+   the body profile) and print t_f, which circles and whether the body profile are active,
+   and the verifier's verdict.
+4. ``cspace``: print the configuration space (q1 across, q2 down) of one case with given
+   circles: ``1``, ``2``... where link 2 comes within the clearance of that circle, ``L``
+   where link 1 does, ``B`` the body, ``*`` the obstacle-free optimum, ``o`` the optimum with
+   the circles (``--solve``). It shows which way round a circle the optimum goes.
 
 Usage::
 
     python bench/reconstruct_paper.py scan --case 3 --out bench/out/scan3.jsonl
     python bench/reconstruct_paper.py refine --case 3 --circle 0.2 2.4 0.03 --fixed ...
     python bench/reconstruct_paper.py check
+    python bench/reconstruct_paper.py cspace --case 3 --circle -0.16456 0.21445 0.02 --solve
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from armtraj.exact import solve
-from armtraj.geometry import circle_gaps, pose_clearance
+from armtraj.geometry import body_gaps, circle_gaps, pose_clearance
 from armtraj.paper import PAPER_CASES, load_case
 from armtraj.problem import Problem
 from armtraj.verify import verify
@@ -183,6 +189,9 @@ def cmd_check(args: argparse.Namespace) -> None:
             rest = [list(c) for j, c in enumerate(problem.circles) if j != i]
             free.append(evaluate(problem_with(case, rest), args.starts).t_f)
         none = evaluate(problem_with(case, []), args.starts).t_f
+        d = problem.to_dict()
+        d["body"] = None
+        no_body = evaluate(Problem.from_dict(d), args.starts).t_f
         paper = PAPER_CASES[case].paper_t_f
         print(
             json.dumps(
@@ -193,6 +202,7 @@ def cmd_check(args: argparse.Namespace) -> None:
                     "rel_error": round(res.t_f / paper - 1, 4),
                     "t_f_without_circle_i": [round(v, 5) for v in free],
                     "t_f_no_circles": round(none, 5),
+                    "t_f_no_body": round(no_body, 5),
                     "circles_active": res.active(problem.clearance),
                     "body_active": res.body_active(problem.clearance),
                     "circle_gaps": [round(g, 5) for g in res.circle_gaps],
@@ -202,6 +212,37 @@ def cmd_check(args: argparse.Namespace) -> None:
             ),
             flush=True,
         )
+
+
+def cmd_cspace(args: argparse.Namespace) -> None:
+    problem = problem_with(args.case, [list(c) for c in args.circle])
+    q1s = np.linspace(*args.q1, 71)
+    q2s = np.linspace(args.q2[1], args.q2[0], 37)  # q2 decreasing down the rows
+    grid_q = np.stack(np.meshgrid(q1s, q2s), -1)
+    grid = np.full(grid_q.shape[:2], ".", dtype="<U1")
+    margin = problem.clearance
+    if problem.circles:
+        gaps = circle_gaps(problem.arm, grid_q, np.asarray(problem.circles))
+        for j in range(len(problem.circles)):
+            grid[gaps[..., 1, j] < margin] = str(j + 1)[-1]
+            grid[gaps[..., 0, j] < margin] = "L"
+    grid[body_gaps(problem.arm, grid_q, problem.body).min(-1) < margin] = "B"
+
+    def mark(q: np.ndarray, ch: str) -> None:
+        for a, b in q:
+            grid[np.argmin(abs(q2s - b)), np.argmin(abs(q1s - a))] = ch
+
+    free = solve(problem_with(args.case, []), starts=args.starts)
+    mark(free.q, "*")
+    print(f"obstacle-free t_f {free.t_f:.5f}")
+    if args.solve and problem.circles:
+        traj = solve(problem, starts=args.starts)
+        mark(traj.q, "o")
+        gap = float(body_gaps(problem.arm, traj.q, problem.body).min())
+        print(f"with circles t_f {traj.t_f:.5f}, closest body gap at the knots {gap:.4f} m")
+    print(f"q1 {q1s[0]:.2f} .. {q1s[-1]:.2f} rad left to right; q2 (rad) per row")
+    for i, row in enumerate(grid):
+        print(f"{q2s[i]:6.2f} " + "".join(row))
 
 
 def main() -> None:
@@ -271,6 +312,16 @@ def main() -> None:
     p = sub.add_parser("check")
     p.add_argument("--starts", type=int, default=4)
     p.set_defaults(fn=cmd_check)
+    p = sub.add_parser("cspace")
+    p.add_argument("--case", type=int, required=True)
+    p.add_argument(
+        "--circle", type=float, nargs=3, action="append", default=[], metavar=("X", "Y", "R")
+    )
+    p.add_argument("--q1", type=float, nargs=2, default=[1.0, 2.75], metavar=("LO", "HI"))
+    p.add_argument("--q2", type=float, nargs=2, default=[-0.4, 1.4], metavar=("LO", "HI"))
+    p.add_argument("--solve", action="store_true", help="also mark the optimum with the circles")
+    p.add_argument("--starts", type=int, default=4)
+    p.set_defaults(fn=cmd_cspace)
     args = parser.parse_args()
     began = time.perf_counter()
     args.fn(args)

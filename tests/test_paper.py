@@ -71,12 +71,7 @@ def test_reproduce_paper_targets(reproduced):
     [
         2,
         3,
-        pytest.param(
-            4,
-            marks=pytest.mark.xfail(
-                strict=True, reason="open: case 4's first circle is shadowed by its second"
-            ),
-        ),
+        4,
     ],
 )
 def test_obstacles_of_cases_2_to_4_are_active(reproduced, case):
