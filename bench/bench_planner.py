@@ -1,10 +1,16 @@
 """The learned planner against the targets of DESIGN.md, on seeded hera-reach tasks it never saw.
 
 One run measures, on the same tasks: the exact cold single start (the baseline of the
-speed-up), the exact multi-start (the reference t_f), and the planner in each mode
-(``raw``, ``project``, ``refine``) task by task and with ``plan_batch``. Feasibility is
-always the reference verifier's. Medians and ratios come from this one run.
+speed-up) and the planner in each mode, task by task: `project` and `refine` as shipped (with
+the exact fallback), `raw` without it (with the fallback, raw would only time the exact
+solver: its prediction never passes on its own). `plan_batch` against a loop of `plan` is
+timed with the fallback off in every mode, so that both time the planner itself. Feasibility
+is always the reference verifier's; the gap is to the best exact multi-start solution
+(``--starts``), or to the `exact-multistart` results of an `armtraj eval` run on the same tasks
+(``--reference DIR``: the eval's tasks must be this distribution, seed and count), which saves
+solving them twice. Medians and ratios come from this one run.
 
+    python bench/bench_planner.py --n 200 --seed 0 --reference runs/eval200
     python bench/bench_planner.py --n 200 --seed 7 --starts 8
 """
 
@@ -14,14 +20,17 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from armtraj.datagen.distributions import get_distribution
 from armtraj.exact import solve
 from armtraj.ocp import Structure
-from armtraj.planner import MODES, Planner
+from armtraj.planner import MODES, Planner, PlannerConfig
 from armtraj.verify import verify
+
+REJECTION_REASONS = ("speed", "circle", "body", "goal", "torque", "diverged")
 
 
 def pct(values, q) -> float:
@@ -29,101 +38,135 @@ def pct(values, q) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
+def reference_from_eval(folder: Path, ids: list[str]) -> list[float | None]:
+    """Verified exact-multistart t_f per task id from an eval run's results.jsonl."""
+    found = {}
+    for line in (folder / "results.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        if row["method"] == "exact-multistart":
+            found[row["task"]] = row["t_f"] if row["feasible"] else None
+    missing = [i for i in ids if i not in found]
+    if missing:
+        sys.exit(
+            f"--reference {folder}: no exact-multistart result for {len(missing)} tasks "
+            f"(e.g. {missing[0]}); run the eval on the same distribution, seed and n"
+        )
+    return [found[i] for i in ids]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--seed", type=int, default=7, help="task seed (the shipped model's data: 1)")
     ap.add_argument("--starts", type=int, default=8, help="multi-start count of the reference")
+    ap.add_argument("--reference", type=Path, help="an `armtraj eval` folder to take it from")
     ap.add_argument("--model", default=None, help="run folder (default: the shipped model)")
     ap.add_argument("--json", help="also write the results here")
     args = ap.parse_args()
 
-    tasks = get_distribution("hera-reach").samples(args.seed, args.n)
+    name = "hera-reach"
+    tasks = get_distribution(name).samples(args.seed, args.n)
+    ids = [f"{name}-s{args.seed}-{i:05d}" for i in range(args.n)]
     planner = Planner(args.model)
+    bare = Planner(args.model, PlannerConfig(fallback=False))
     one_per_structure = {Structure.of(p): p for p in tasks}
     for p in one_per_structure.values():  # warm-up: every solver is built before any timing
         planner.plan(p, "refine")
+        bare.plan(p, "refine")
         solve(p)
 
     cold, reference = [], []
-    for p in tasks:
+    for k, p in enumerate(tasks):
         began = time.perf_counter()
-        r = solve(p, starts=1)
+        solve(p, starts=1)
         cold.append(time.perf_counter() - began)
-        best = solve(p, starts=args.starts)
-        ok = best.status == "ok" and verify(p, best).feasible
-        reference.append(best.t_f if ok else None)
-        print(f"exact {len(cold)}/{len(tasks)}: {best.status}", file=sys.stderr, flush=True)
+        if args.reference is None:
+            best = solve(p, starts=args.starts)
+            ok = best.status == "ok" and verify(p, best).feasible
+            reference.append(best.t_f if ok else None)
+        print(f"exact {k + 1}/{len(tasks)}", file=sys.stderr, flush=True)
+    if args.reference is not None:
+        reference = reference_from_eval(args.reference, ids)
     solvable = [i for i, t in enumerate(reference) if t is not None]
     cold_median = float(np.median(cold))
 
     rows = []
     for mode in MODES:
+        shipped = bare if mode == "raw" else planner
         lat, feas, nofb, gaps, viol, stages = [], [], [], [], [], []
         for i, p in enumerate(tasks):
             began = time.perf_counter()
-            traj = planner.plan(p, mode)
+            traj = shipped.plan(p, mode)
             lat.append(time.perf_counter() - began)
-            if not traj.extra.get("fallback"):
+            fb = bool(traj.extra.get("fallback"))
+            if not fb:
                 stages.append(traj.extra.get("stages", {}))
             ok = traj.status == "ok" and verify(p, traj).feasible
-            fb = bool(traj.extra.get("fallback"))
             if i in solvable:
                 feas.append(ok)
                 nofb.append(ok and not fb)
                 if ok:
                     gaps.append(traj.t_f / reference[i] - 1)
-            rejected = traj.extra.get("rejected", {}).get("check") if fb else None
-            if rejected:
-                viol.append(rejected.get("reason", ""))
+            check = traj.extra.get("rejected", {}).get("check") if fb else traj.extra.get("check")
+            if check and not check.get("feasible"):
+                viol.append(check.get("reason", ""))
         print(f"{mode}: done", file=sys.stderr, flush=True)
         began = time.perf_counter()
-        planner.plan_batch(tasks, mode)
+        for p in tasks:
+            bare.plan(p, mode)
+        loop_each = (time.perf_counter() - began) / len(tasks)
+        began = time.perf_counter()
+        bare.plan_batch(tasks, mode)
         batch_each = (time.perf_counter() - began) / len(tasks)
-        row = {
-            "mode": mode,
-            "verified_pct": 100 * np.mean(feas),
-            "verified_without_fallback_pct": 100 * np.mean(nofb),
-            "latency_median_ms": 1e3 * np.median(lat),
-            "latency_p95_ms": 1e3 * pct(lat, 95),
-            "latency_median_solvable_ms": 1e3 * pct([lat[i] for i in solvable], 50),
-            "latency_p95_solvable_ms": 1e3 * pct([lat[i] for i in solvable], 95),
-            "stage_median_ms_without_fallback": {
-                k: 1e3 * pct([s.get(k) for s in stages if k in s], 50)
-                for k in sorted({k for s in stages for k in s})
-            },
-            "speedup_vs_exact_cold": cold_median / np.median(lat),
-            "gap_median_pct": 100 * pct(gaps, 50),
-            "gap_p95_pct": 100 * pct(gaps, 95),
-            "plan_batch_ms_per_task": 1e3 * batch_each,
-            "candidate_rejections": {
-                k: sum(k in v for v in viol) for k in ("speed", "circle", "body", "goal", "torque")
-            },
-        }
-        rows.append(row)
+        rows.append(
+            {
+                "mode": mode,
+                "fallback": shipped.config.fallback,
+                "verified_pct": 100 * np.mean(feas),
+                "verified_without_fallback_pct": 100 * np.mean(nofb),
+                "latency_median_ms": 1e3 * np.median(lat),
+                "latency_p95_ms": 1e3 * pct(lat, 95),
+                "latency_median_solvable_ms": 1e3 * pct([lat[i] for i in solvable], 50),
+                "latency_p95_solvable_ms": 1e3 * pct([lat[i] for i in solvable], 95),
+                "speedup_vs_exact_cold": cold_median / np.median(lat),
+                "gap_median_pct": 100 * pct(gaps, 50),
+                "gap_p95_pct": 100 * pct(gaps, 95),
+                "plan_loop_ms_per_task": 1e3 * loop_each,
+                "plan_batch_ms_per_task": 1e3 * batch_each,
+                "stage_median_ms_without_fallback": {
+                    k: 1e3 * pct([s.get(k) for s in stages if k in s], 50)
+                    for k in sorted({k for s in stages for k in s})
+                },
+                "candidate_rejections": {k: sum(k in v for v in viol) for k in REJECTION_REASONS},
+            }
+        )
 
+    source = f"--reference {args.reference}" if args.reference else f"{args.starts}-start"
     print(
         f"hera-reach seed {args.seed}: {len(tasks)} tasks, {len(solvable)} solved by the exact "
-        f"{args.starts}-start reference"
+        f"multi-start reference ({source})"
     )
     print(
         f"exact cold single start: median {1e3 * cold_median:.1f} ms, "
         f"p95 {1e3 * pct(cold, 95):.1f} ms"
     )
     print(
-        "| mode | verified % | without fallback % | median ms | p95 ms | speed-up vs exact | "
-        "gap median % | gap p95 % | plan_batch ms/task |"
+        "| mode | fallback | verified % | without fallback % | median ms | p95 ms | "
+        "speed-up vs exact | gap median % | gap p95 % |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
-            f"| {r['mode']} | {r['verified_pct']:.1f} | {r['verified_without_fallback_pct']:.1f} | "
-            f"{r['latency_median_ms']:.1f} | {r['latency_p95_ms']:.1f} | "
-            f"{r['speedup_vs_exact_cold']:.1f}x | {r['gap_median_pct']:.2f} | "
-            f"{r['gap_p95_pct']:.2f} | {r['plan_batch_ms_per_task']:.1f} |"
+            f"| {r['mode']} | {'yes' if r['fallback'] else 'no'} | {r['verified_pct']:.1f} | "
+            f"{r['verified_without_fallback_pct']:.1f} | {r['latency_median_ms']:.1f} | "
+            f"{r['latency_p95_ms']:.1f} | {r['speedup_vs_exact_cold']:.1f}x | "
+            f"{r['gap_median_pct']:.2f} | {r['gap_p95_pct']:.2f} |"
         )
-    print("| mode | median ms (solved tasks) | p95 ms (solved tasks) | stage medians ms |")
-    print("|---|---|---|---|")
+    print(
+        "| mode | median ms (solved tasks) | p95 ms (solved tasks) | plan loop ms/task | "
+        "plan_batch ms/task | stage medians ms (no fallback) |"
+    )
+    print("|---|---|---|---|---|---|")
     for r in rows:
         stage = ", ".join(
             f"{k.removesuffix('_s')} {v:.2f}"
@@ -131,7 +174,8 @@ def main() -> None:
         )
         print(
             f"| {r['mode']} | {r['latency_median_solvable_ms']:.1f} | "
-            f"{r['latency_p95_solvable_ms']:.1f} | {stage} |"
+            f"{r['latency_p95_solvable_ms']:.1f} | {r['plan_loop_ms_per_task']:.1f} | "
+            f"{r['plan_batch_ms_per_task']:.1f} | {stage} |"
         )
     for r in rows:
         print(
@@ -140,16 +184,8 @@ def main() -> None:
         )
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(
-                {
-                    "cold_median_s": cold_median,
-                    "rows": rows,
-                    "n": len(tasks),
-                    "solvable": len(solvable),
-                },
-                f,
-                indent=2,
-            )
+            summary = {"cold_median_s": cold_median, "rows": rows, "n": len(tasks)}
+            json.dump({**summary, "solvable": len(solvable)}, f, indent=2)
 
 
 if __name__ == "__main__":
