@@ -38,14 +38,18 @@ def pct(values, q) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def reference_from_eval(folder: Path, ids: list[str]) -> list[float | None]:
-    """Verified exact-multistart t_f per task id from an eval run's results.jsonl."""
+def reference_from_eval(folder: Path, ids: list[str], wait_s: float = 0) -> list[float | None]:
+    """Verified exact-multistart t_f per task id from an eval run's results.jsonl (waiting up
+    to ``wait_s`` for an eval still running)."""
     found = {}
     for line in (folder / "results.jsonl").read_text().splitlines():
         row = json.loads(line)
         if row["method"] == "exact-multistart":
             found[row["task"]] = row["t_f"] if row["feasible"] else None
     missing = [i for i in ids if i not in found]
+    if missing and wait_s > 0:  # the eval may still be running: wait for it
+        time.sleep(30)
+        return reference_from_eval(folder, ids, wait_s - 30)
     if missing:
         sys.exit(
             f"--reference {folder}: no exact-multistart result for {len(missing)} tasks "
@@ -60,6 +64,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7, help="task seed (the shipped model's data: 1)")
     ap.add_argument("--starts", type=int, default=8, help="multi-start count of the reference")
     ap.add_argument("--reference", type=Path, help="an `armtraj eval` folder to take it from")
+    ap.add_argument("--wait-minutes", type=float, default=0, help="for a --reference eval")
     ap.add_argument("--model", default=None, help="run folder (default: the shipped model)")
     ap.add_argument("--json", help="also write the results here")
     args = ap.parse_args()
@@ -85,16 +90,13 @@ def main() -> None:
             ok = best.status == "ok" and verify(p, best).feasible
             reference.append(best.t_f if ok else None)
         print(f"exact {k + 1}/{len(tasks)}", file=sys.stderr, flush=True)
-    if args.reference is not None:
-        reference = reference_from_eval(args.reference, ids)
-    solvable = [i for i, t in enumerate(reference) if t is not None]
     cold_median = float(np.median(cold))
 
-    rows = []
+    runs = {}
     for mode in MODES:
         shipped = bare if mode == "raw" else planner
-        lat, feas, nofb, gaps, viol, stages = [], [], [], [], [], []
-        for i, p in enumerate(tasks):
+        lat, outcomes, viol, stages = [], [], [], []
+        for p in tasks:
             began = time.perf_counter()
             traj = shipped.plan(p, mode)
             lat.append(time.perf_counter() - began)
@@ -102,11 +104,7 @@ def main() -> None:
             if not fb:
                 stages.append(traj.extra.get("stages", {}))
             ok = traj.status == "ok" and verify(p, traj).feasible
-            if i in solvable:
-                feas.append(ok)
-                nofb.append(ok and not fb)
-                if ok:
-                    gaps.append(traj.t_f / reference[i] - 1)
+            outcomes.append((ok, fb, traj.t_f))
             check = traj.extra.get("rejected", {}).get("check") if fb else traj.extra.get("check")
             if check and not check.get("feasible"):
                 viol.append(check.get("reason", ""))
@@ -118,10 +116,20 @@ def main() -> None:
         began = time.perf_counter()
         bare.plan_batch(tasks, mode)
         batch_each = (time.perf_counter() - began) / len(tasks)
+        runs[mode] = (shipped.config.fallback, lat, outcomes, viol, stages, loop_each, batch_each)
+
+    if args.reference is not None:
+        reference = reference_from_eval(args.reference, ids, args.wait_minutes * 60)
+    solvable = [i for i, t in enumerate(reference) if t is not None]
+    rows = []
+    for mode, (fallback, lat, outcomes, viol, stages, loop_each, batch_each) in runs.items():
+        feas = [outcomes[i][0] for i in solvable]
+        nofb = [outcomes[i][0] and not outcomes[i][1] for i in solvable]
+        gaps = [outcomes[i][2] / reference[i] - 1 for i in solvable if outcomes[i][0]]
         rows.append(
             {
                 "mode": mode,
-                "fallback": shipped.config.fallback,
+                "fallback": fallback,
                 "verified_pct": 100 * np.mean(feas),
                 "verified_without_fallback_pct": 100 * np.mean(nofb),
                 "latency_median_ms": 1e3 * np.median(lat),

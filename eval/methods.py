@@ -58,9 +58,12 @@ def _exact_multistart(options: MethodOptions) -> Runner:
 
 def _planner(mode: str) -> Factory:
     def make(options: MethodOptions) -> Runner:
-        from armtraj.planner import load_planner
+        from armtraj.planner import PlannerConfig, load_planner
 
-        planner = load_planner(options.model)
+        # `raw` is the network alone: with the exact fallback it would only time the exact
+        # solver, since a raw prediction does not meet the dynamics to the verifier's
+        # tolerances. The other modes run as shipped, fallback included.
+        planner = load_planner(options.model, PlannerConfig(fallback=mode != "raw"))
         return lambda problem: planner.plan(problem, mode=mode)
 
     make.__doc__ = f"The learned planner in mode {mode!r}."
