@@ -9,7 +9,7 @@ the OCP, the verifier and the environment share one definition.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import casadi as ca
 import numpy as np
@@ -38,8 +38,9 @@ class Arm:
 
     @cached_property
     def model(self) -> ArmModel:
-        """Symbolic and numeric dynamics, built on first use and kept with the arm."""
-        return ArmModel(self)
+        """Symbolic and numeric dynamics, built on first use and shared by equal arms (every
+        problem read from a file has its own Arm; building the model costs milliseconds)."""
+        return _model_of(self)
 
     def __getstate__(self) -> dict:
         # The CasADi model is rebuilt on demand rather than pickled to worker processes.
@@ -166,6 +167,11 @@ class ArmModel:
     def rhs(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Numeric state derivative [qd, qdd] for state x = [q, qd]."""
         return np.asarray(self.ode(x, tau)).ravel()
+
+
+@lru_cache(maxsize=32)
+def _model_of(arm: Arm) -> ArmModel:
+    return ArmModel(arm)
 
 
 def joint_positions_np(arm: Arm, q: np.ndarray) -> np.ndarray:
