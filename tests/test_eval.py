@@ -123,15 +123,17 @@ def _recompute(rows: list[dict], method: str) -> dict:
     exact = np.median([r["wall_time_s"] for r in rows if r["method"] == "exact"])
     wall = np.array([r["wall_time_s"] for r in mine])
     gaps = np.array([r["gap"] for r in mine if r["feasible"]])
-    return {
+    numbers = {
         "tasks": len(mine),
         "feasible_pct": 100 * np.mean([r["feasible"] for r in mine]),
         "wall_median_s": float(np.median(wall)),
         "wall_p95_s": float(np.percentile(wall, 95)),
         "speedup": float(exact / np.median(wall)),
-        "gap_median": float(np.median(gaps)),
-        "gap_p95": float(np.percentile(gaps, 95)),
     }
+    if len(gaps):  # a method with no feasible trajectory has no gaps (shown as a dash)
+        numbers["gap_median"] = float(np.median(gaps))
+        numbers["gap_p95"] = float(np.percentile(gaps, 95))
+    return numbers
 
 
 def test_summary_numbers_equal_results(evaluated):
@@ -158,6 +160,9 @@ def test_summary_numbers_equal_results(evaluated):
     assert set(by_method) == set(METHODS.split(","))
     for method in by_method:
         expect = _recompute(rows, method)
+        if "gap_median" not in expect:
+            assert by_method[method]["gap_median"] is None
+            assert by_method[method]["gap_p95"] is None
         for key, value in expect.items():
             assert math.isclose(by_method[method][key], value, rel_tol=1e-9, abs_tol=1e-12), key
             name, scale = columns[key]
