@@ -75,6 +75,7 @@ def _demo(args: argparse.Namespace) -> int:
 
     from armtraj.datagen.distributions import get_distribution
     from armtraj.exact import solve
+    from armtraj.ocp import Structure
     from armtraj.paper import PAPER_CASES, load_case
     from armtraj.plotting import plot_trajectory
     from armtraj.verify import verify
@@ -85,7 +86,10 @@ def _demo(args: argparse.Namespace) -> int:
     dist = get_distribution("hera-reach")
     tasks = [(f"case{k}", load_case(k)) for k in sorted(PAPER_CASES)]
     tasks += [(f"reach{i}", dist.sample(args.seed, i)) for i in range(args.tasks)]
-    planner.plan(tasks[0][1])  # warm-up: builds the solvers once, outside the timings
+    # Warm-up, outside the timings: each problem structure's solvers are built once.
+    for problem in {Structure.of(p): p for _, p in tasks}.values():
+        planner.plan(problem)
+        solve(problem)
     rows = []
     for name, problem in tasks:
         problem.save(out / f"{name}.problem.json")

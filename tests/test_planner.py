@@ -18,6 +18,7 @@ from armtraj.models.checkpoint import load_model, save_model
 from armtraj.planner import Planner, PlannerConfig, shipped_model_path
 from armtraj.problem import Problem
 from armtraj.train.loop import TrainConfig, train
+from armtraj.trajectory import Trajectory
 from armtraj.verify import verify
 
 pytestmark = pytest.mark.timeout(900)
@@ -219,3 +220,18 @@ def test_shipped_model_plans_a_fresh_sample_feasibly():
             assert verify(problem, traj).feasible
         else:  # only when the exact solver also finds nothing
             assert traj.extra["fallback"] and traj.status in ("infeasible", "failed")
+
+
+def test_demo_plans_the_paper_cases_and_writes_its_outputs(tmp_path):
+    """The README's main command, small: the paper's four cases and one seeded task."""
+    res = armtraj("demo", "--out", str(tmp_path / "demo"), "--tasks", "1", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    rows = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert [r["task"] for r in rows] == ["case1", "case2", "case3", "case4", "reach0"]
+    assert all(r["plan_feasible"] for r in rows)  # verified, fallback included if need be
+    for r in rows:
+        problem = Problem.load(tmp_path / "demo" / f"{r['task']}.problem.json")
+        planned = Trajectory.load(tmp_path / "demo" / f"{r['task']}.json")
+        assert verify(problem, planned).feasible
+        assert (tmp_path / "demo" / f"{r['task']}.png").stat().st_size > 10_000
+    assert "| case4 |" in (tmp_path / "demo" / "demo.md").read_text()
