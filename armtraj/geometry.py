@@ -63,6 +63,33 @@ def circle_gaps(arm: Arm, q: np.ndarray, circles: np.ndarray) -> np.ndarray:
     return segment_point_distance(a, b, centres) - circles[:, 2]
 
 
+def circle_gaps_with_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray):
+    """Link-to-circle gaps (S, n, C) as `circle_gaps`, for a batch of poses q (S, n), and
+    their gradients with respect to q (S, n, C, n)."""
+    q = np.asarray(q, float)
+    S, n = q.shape
+    p = joint_positions_np(arm, q)  # (S, n+1, 2)
+    phi = np.cumsum(q, axis=1)
+    perp = np.stack([-np.sin(phi), np.cos(phi)], axis=-1) * np.asarray(arm.lengths)[:, None]
+    # dP[k, j] = d(joint k position)/d q_j = sum over links i in [j, k) of L_i perp_i
+    dP = np.zeros((S, n + 1, n, 2))
+    for k in range(1, n + 1):
+        for j in range(k):
+            dP[:, k, j] = perp[:, j:k].sum(axis=1)
+    a, b = p[:, :-1, None, :], p[:, 1:, None, :]  # (S, n, 1, 2)
+    centre = circles[None, None, :, :2]
+    ab = b - a
+    lam = np.clip(np.sum((centre - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-18), 0, 1)
+    closest = a + lam[..., None] * ab
+    offset = closest - centre
+    dist = np.linalg.norm(offset, axis=-1)
+    normal = offset / np.maximum(dist, 1e-12)[..., None]  # (S, n, C, 2)
+    da, db = dP[:, :-1], dP[:, 1:]  # (S, n, n_q, 2)
+    dclosest = (1 - lam)[..., None, None] * da[:, :, None] + lam[..., None, None] * db[:, :, None]
+    grad = np.einsum("slcd,slcjd->slcj", normal, dclosest)
+    return dist - circles[None, None, :, 2], grad
+
+
 def _segment_body_gap(body: Body, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Exact min over each segment's points with x in range of y - profile(x); +inf if none.
 

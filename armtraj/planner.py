@@ -389,12 +389,12 @@ class _Projector:
         J = lu = None
         size = np.inf
         previous = np.inf
-        for _ in range(cfg.project_iterations + 1):
+        for step_count in range(cfg.project_iterations + 1):
             r = np.asarray(self._residual(X, U, t_f)).ravel()
             size = float(np.max(np.abs(r)))
-            if size < 1e-11:  # e.g. a consistent trajectory stretched in time (no gravity)
-                break
-            if _ == cfg.project_iterations:
+            # converged (e.g. a consistent trajectory stretched in time, without gravity), or
+            # out of steps: the residual left is measured either way
+            if size < 1e-11 or step_count == cfg.project_iterations:
                 break
             if lu is None or size > 0.5 * previous:  # chord method: refactor only on stalls
                 try:

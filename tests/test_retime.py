@@ -9,10 +9,10 @@ import pytest
 
 from armtraj.arm import Arm
 from armtraj.exact import solve
-from armtraj.geometry import circle_gaps
+from armtraj.geometry import circle_gaps, circle_gaps_with_gradient
 from armtraj.ocp import Guess
 from armtraj.paper import load_case
-from armtraj.path import ArcPath, PathConfig, circle_gaps_with_gradient, clear_path, fit_path
+from armtraj.path import ArcPath, PathConfig, clear_path, fit_path
 from armtraj.problem import Problem
 from armtraj.retime import RetimeConfig, Retimer
 
