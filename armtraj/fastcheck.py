@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from armtraj.arm import MOUNT_RADIUS, Arm, joint_positions_np, tool_velocity_np
+from armtraj.codegen import BufferedFunction, compiled
 from armtraj.geometry import body_gaps, circle_gaps
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
@@ -76,21 +77,13 @@ class FastChecker:
             [x0, tau, h],
             [x, ca.horzcat(*nodes), ca.horzcat(*slopes), ca.horzcat(*right)],
         )
-        # The whole trajectory in one call: a fold over intervals.
-        X0 = ca.SX.sym("X0", 2 * n)
-        TAU = ca.SX.sym("TAU", n, N)
-        H = ca.SX.sym("H", N)
-        xs, all_nodes, all_left, all_right = X0, [], [], []
-        for k in range(N):
-            xs, nk, lk, rk = interval(xs, TAU[:, k], H[k] / S)
-            all_nodes.append(nk)
-            all_left.append(lk)
-            all_right.append(rk)
-        self._simulate = ca.Function(
-            "simulate",
-            [X0, TAU, H],
-            [ca.horzcat(*all_nodes, xs), ca.horzcat(*all_left), ca.horzcat(*all_right)],
+        # The whole trajectory in one compiled call: a fold over intervals.
+        X0, TAU, H = ca.MX.sym("X0", 2 * n), ca.MX.sym("TAU", n, N), ca.MX.sym("H", N)
+        ends, nodes, left, right = interval.mapaccum(N)(X0, TAU, H.T / S)
+        simulate = ca.Function(
+            "check_simulate", [X0, TAU, H], [ca.horzcat(nodes, ends[:, -1]), left, right]
         )
+        self._simulate = BufferedFunction(compiled(simulate))
 
     @cached_property
     def _hermite(self) -> np.ndarray:
@@ -111,7 +104,7 @@ class FastChecker:
         n, S = self.arm.n, self.cfg.substeps
         x0 = np.concatenate([problem.start, np.zeros(n)])
         dt = np.diff(traj.t)
-        nodes, left, right = (np.asarray(a).T for a in self._simulate(x0, traj.tau.T, dt))
+        nodes, left, right = (a.T for a in self._simulate(x0, traj.tau.T, dt))
         j, w = self._hermite
         k = np.arange(self.N)[:, None]
         a = k * S + j[None, :]  # node index at the left of each check point, (N, P)
@@ -175,10 +168,12 @@ def sampled_body_gap(arm: Arm, q: np.ndarray, problem: Problem, samples: int) ->
     a, b = p[:, :-1].copy(), p[:, 1:]
     a[:, 0] = (b[:, 0] - a[:, 0]) / arm.lengths[0] * MOUNT_RADIUS
     lo, hi = body.x_range
-    # Links wholly above the profile's top or beside its x range need no sampling: a straight
-    # link's lowest point is an end, so min(y) - top is a lower bound of its gap.
-    above = np.minimum(a[..., 1], b[..., 1]) - body.max_height()
-    beside = (np.maximum(a[..., 0], b[..., 0]) < lo) | (np.minimum(a[..., 0], b[..., 0]) > hi)
+    # Links well above the profile under them, or beside its x range, need no sampling: a
+    # straight link's lowest point is an end, so min(y) - (the profile's maximum under the
+    # link) is a lower bound of its gap.
+    x0, x1 = np.minimum(a[..., 0], b[..., 0]), np.maximum(a[..., 0], b[..., 0])
+    above = np.minimum(a[..., 1], b[..., 1]) - body.max_height_between(x0, x1)
+    beside = (x1 < lo) | (x0 > hi)
     gap = np.where(beside, np.inf, above)  # (T, n)
     rows = np.flatnonzero(~((above > _NEAR) | beside).all(axis=1))
     if not len(rows):

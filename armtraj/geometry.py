@@ -7,6 +7,7 @@ samplers and the initial-guess planner. The OCP states the same conditions smoot
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -30,15 +31,47 @@ class Body:
 
     def max_height(self) -> float:
         """The profile's exact maximum on its x range (ends or stationary points)."""
+        return float(self._bin_maxima[0].max())
+
+    def max_height_between(self, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+        """An upper bound of the profile's height on each span [x0, x1] (clipped to its x
+        range; x0 <= x1): the exact maximum over the bins the span touches."""
         lo, hi = self.x_range
-        roots = np.roots(np.polyder(np.asarray(self.poly, float))) if len(self.poly) > 1 else []
-        x = [lo, hi] + [r.real for r in roots if abs(r.imag) < 1e-12 and lo <= r.real <= hi]
-        return float(np.max(self.height(np.asarray(x))))
+        table = self._bin_maxima
+        bins = table.shape[1]
+        width = (hi - lo) / bins
+        i0 = np.clip(((x0 - lo) / width).astype(int), 0, bins - 1)
+        i1 = np.clip(((x1 - lo) / width).astype(int), 0, bins - 1)
+        level = np.floor(np.log2(i1 - i0 + 1)).astype(int)
+        return np.maximum(table[level, i0], table[level, i1 - (1 << level) + 1])
+
+    @cached_property
+    def _bin_maxima(self) -> np.ndarray:
+        """Sparse table of exact bin maxima: row k holds the maximum over bins i .. i+2^k-1
+        (a bin's maximum is at its ends or at a stationary point inside)."""
+        lo, hi = self.x_range
+        edges = np.linspace(lo, hi, _PROFILE_BINS + 1)
+        best = np.maximum(self.height(edges[:-1]), self.height(edges[1:]))
+        poly = np.asarray(self.poly, float)
+        roots = np.roots(np.polyder(poly)) if len(poly) > 1 else []
+        for r in roots:
+            if abs(r.imag) < 1e-12 and lo <= r.real <= hi:
+                i = min(int((r.real - lo) / (hi - lo) * _PROFILE_BINS), _PROFILE_BINS - 1)
+                best[i] = max(best[i], float(self.height(r.real)))
+        table = [best]
+        while 2 ** len(table) <= _PROFILE_BINS:
+            prev, half = table[-1], 2 ** (len(table) - 1)
+            table.append(np.maximum(prev, np.append(prev[half:], np.full(half, -np.inf))))
+        return np.array(table)
 
     def to_json(self) -> str | dict:
         if self.name == "hera":
             return "hera"
         return {"poly": list(self.poly), "x_range": list(self.x_range)}
+
+
+#: Bins of the profile's maximum table (`Body.max_height_between`).
+_PROFILE_BINS = 512
 
 
 def hera_body() -> Body:

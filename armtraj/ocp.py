@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import casadi as ca
 import numpy as np
@@ -227,7 +227,7 @@ class MinTimeOCP:
             "error_on_fail": False,
         }
         opts.update({f"ipopt.{k}": v for k, v in ipopt.items()})
-        self.solver = ca.nlpsol("armtraj_ocp", "ipopt", nlp, opts)
+        self._nlp, self._solver_options = nlp, opts
         self.n_w = w.numel()
         self.n_g = sum(size for _, size in self._g_kinds)
         self._n_theta = TH.numel()
@@ -263,6 +263,12 @@ class MinTimeOCP:
             bias = model.coriolis(qj, qdj) + model.gravity(qj)
             rows.append(model.mass_matrix(qj) @ slope[n:] - h * (tau - bias))
         return ca.Function("radau", [x0, z, x1, u, h], [ca.vertcat(*rows)])
+
+    @cached_property
+    def solver(self) -> ca.Function:
+        """The IPOPT solver, built on first use (a second or so): the planner's projection
+        uses this OCP's collocation equations without ever solving it."""
+        return ca.nlpsol("armtraj_ocp", "ipopt", self._nlp, self._solver_options)
 
     # ------------------------------------------------------------------------------------
     def pack(self, t_f: float, x_nodes: np.ndarray, u: np.ndarray, theta: np.ndarray):

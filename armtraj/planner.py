@@ -34,6 +34,7 @@ from armtraj.fastcheck import FastChecker
 from armtraj.ocp import Guess, MinTimeOCP, OCPConfig, Structure
 from armtraj.path import PathConfig, clear_path, fit_path
 from armtraj.problem import Problem
+from armtraj.projection import Projector, stretched
 from armtraj.retime import RetimeConfig, Retimer
 from armtraj.trajectory import Trajectory
 
@@ -105,7 +106,7 @@ class Planner:
         self.ocp_config = OCPConfig(N=self.param.N)
         self._ocps: dict[Structure, MinTimeOCP] = {}
         self._checkers: dict[Any, FastChecker] = {}
-        self._projectors: dict[Structure, _Projector] = {}
+        self._projectors: dict[Structure, Projector] = {}
         self._retimers: dict[Any, Retimer] = {}
 
     # -- building blocks, cached per structure ---------------------------------------------
@@ -129,10 +130,10 @@ class Planner:
             self._retimers[key] = Retimer(problem.arm, self.config.retime)
         return self._retimers[key]
 
-    def _projector(self, problem: Problem) -> _Projector:
+    def _projector(self, problem: Problem) -> Projector:
         key = Structure.of(problem)
         if key not in self._projectors:
-            self._projectors[key] = _Projector(self._ocp(problem))
+            self._projectors[key] = Projector(self._ocp(problem))
         return self._projectors[key]
 
     # -- stages -----------------------------------------------------------------------------
@@ -261,14 +262,16 @@ class Planner:
         """Path fit, circle clearing, retiming, projection and check (with one speed repair):
         the projected guess, its trajectory and the check's report."""
         t0 = time.perf_counter()
-        cfg = self.config.path
-        path = fit_path(guess, cfg)
-        path = clear_path(path, problem.arm, problem.circles_array, problem.clearance, cfg)
+        cfg = self.config
+        path = fit_path(guess, cfg.path)
+        path = clear_path(path, problem.arm, problem.circles_array, problem.clearance, cfg.path)
         retimed = self._retimer(problem).retime(problem, path, self.param.N)
         stages["retime_s"] = time.perf_counter() - t0
         projector = self._projector(problem)
         t1 = time.perf_counter()
-        projected = projector.project_within_limits(problem, retimed or guess, self.config)
+        projected = projector.project_within_limits(
+            problem, retimed or guess, cfg.project_stretch, cfg.project_iterations, cfg.speed_rounds
+        )
         stages["project_s"] = time.perf_counter() - t1
         cand = _trajectory(projected, "projected")
         report = self._timed_check(problem, cand, stages)
@@ -276,9 +279,12 @@ class Planner:
             # The speed rose above its limit between knots: stretch t_f by the excess.
             t2 = time.perf_counter()
             stretch = report.speed_ratio / (1 - 2e-3)
-            no_stretch = replace(self.config, project_stretch=1.0)
             projected = projector.project_within_limits(
-                problem, _stretched(projected, stretch), no_stretch
+                problem,
+                stretched(projected, stretch),
+                1.0,
+                cfg.project_iterations,
+                cfg.speed_rounds,
             )
             cand = _trajectory(projected, "projected")
             stages["project_s"] += time.perf_counter() - t2
@@ -295,20 +301,6 @@ class Planner:
 
 def _passed(report) -> bool:
     return report is not None and report.feasible
-
-
-def _stretched(guess: Guess, stretch: float) -> Guess:
-    """The same path run ``stretch`` times slower: speeds / stretch, torques / stretch^2
-    (exact without gravity, and close with it; the projection then makes it exact)."""
-    if stretch == 1.0:
-        return guess
-    nodes = None
-    if guess.nodes is not None:
-        n = guess.q.shape[1]
-        nodes = np.concatenate([guess.nodes[:, :n], guess.nodes[:, n:] / stretch], axis=1)
-    return Guess(
-        guess.t_f * stretch, guess.q, guess.qd / stretch, guess.tau / stretch**2, nodes=nodes
-    )
 
 
 def _near_circles(problem: Problem, q: np.ndarray, distance: float) -> Problem:
@@ -332,100 +324,6 @@ def _trajectory(guess: Guess, method: str) -> Trajectory:
         status="ok",
         method=method,
     )
-
-
-class _Projector:
-    """Gauss-Newton projection of a guess onto the OCP's collocation equations.
-
-    Unknowns are the node states and torques (t_f fixed); start and goal states are pinned.
-    Each step is the minimum-norm correction ``dw = -J^T (J J^T)^-1 c(w)``.
-    """
-
-    def __init__(self, ocp: MinTimeOCP):
-        import casadi as ca
-        from scipy.sparse import identity
-
-        self.ocp = ocp
-        n, N, K = ocp.n, ocp.N, ocp.K
-        X = ca.SX.sym("X", 2 * n, K + 1)
-        U = ca.SX.sym("U", n, N)
-        T = ca.SX.sym("T")
-        inner = [k * ocp.M + j for k in range(N) for j in range(1, ocp.M)]
-        residual = ca.vec(
-            ocp._collocation.map(N)(
-                X[:, 0 : K : ocp.M], X[:, inner], X[:, ocp.M :: ocp.M], U, ca.repmat(T / N, 1, N)
-            )
-        )
-        # Free unknowns: all node states but the first and last, and the torques.
-        free = ca.vertcat(ca.vec(X[:, 1:K]), ca.vec(U))
-        jac = ca.jacobian(residual, free)
-        self._jacobian = ca.Function("jacobian", [X, U, T], [jac])
-        self._residual = ca.Function("residual", [X, U, T], [residual])
-        self._ridge = 1e-12 * identity(jac.size1(), format="csc")
-        sp = jac.sparsity()  # fixed pattern: scipy matrices are made from the nonzeros alone
-        self._pattern = (np.asarray(sp.row()), np.asarray(sp.colind()), (sp.size1(), sp.size2()))
-        self.n_free_x = 2 * n * (K - 1)
-
-    def _linearise(self, X: np.ndarray, U: np.ndarray, t_f: float):
-        """The Jacobian and the factorised J J^T at one point."""
-        from scipy.sparse import csc_matrix
-        from scipy.sparse.linalg import splu
-
-        jac = self._jacobian(X, U, t_f)
-        rows, colind, shape = self._pattern
-        J = csc_matrix((np.asarray(jac.nonzeros()), rows, colind), shape=shape)
-        return J, splu(csc_matrix(J @ J.T) + self._ridge)
-
-    def project(self, problem: Problem, guess: Guess, cfg: PlannerConfig) -> tuple[Guess, float]:
-        """The projected guess and the largest collocation residual left."""
-        ocp, n = self.ocp, self.ocp.n
-        tau_max = np.asarray(problem.arm.torque_limit)
-        guess = _stretched(guess, cfg.project_stretch)
-        t_f = guess.t_f
-        X = ocp.nodes_of(guess).T  # (2n, K+1)
-        X[:, 0] = np.concatenate([problem.start, np.zeros(n)])
-        X[:, -1] = np.concatenate([problem.goal, np.zeros(n)])
-        U = np.clip(guess.tau / tau_max, -1, 1).T
-        J = lu = None
-        size = np.inf
-        previous = np.inf
-        for step_count in range(cfg.project_iterations + 1):
-            r = np.asarray(self._residual(X, U, t_f)).ravel()
-            size = float(np.max(np.abs(r)))
-            # converged (e.g. a consistent trajectory stretched in time, without gravity), or
-            # out of steps: the residual left is measured either way
-            if size < 1e-11 or step_count == cfg.project_iterations:
-                break
-            if lu is None or size > 0.5 * previous:  # chord method: refactor only on stalls
-                try:
-                    J, lu = self._linearise(X, U, t_f)
-                except RuntimeError:  # a singular factor: a guess too far off to project
-                    return guess, np.inf
-            previous = size
-            step = J.T @ lu.solve(r)
-            X[:, 1:-1] -= step[: self.n_free_x].reshape(X.shape[1] - 2, 2 * n).T
-            U = np.clip(U - step[self.n_free_x :].reshape(U.shape[1], n).T, -1, 1)
-        knots = X[:, :: ocp.M].T
-        return Guess(t_f, knots[:, :n], knots[:, n:], U.T * tau_max, nodes=X.T.copy()), size
-
-    def project_within_limits(self, problem: Problem, guess: Guess, cfg: PlannerConfig) -> Guess:
-        """Project; where the torque limits stall the projection (a torque clipped at its
-        limit leaves the dynamics unmet) or node speeds exceed their limits, stretch t_f and
-        project again: speeds scale with 1 / t_f and torques roughly with 1 / t_f^2."""
-        vmax = np.asarray(problem.arm.velocity_limit)
-        projected, residual = self.project(problem, guess, cfg)
-        for _ in range(cfg.speed_rounds):
-            ratio = float(np.max(np.abs(projected.qd) / vmax))
-            if residual > 1e-8:
-                stretch = 1.01  # 2% torque headroom
-            elif ratio > 1 - 1e-3:
-                stretch = ratio / (1 - 1e-3)
-            else:
-                break
-            projected, residual = self.project(
-                problem, _stretched(projected, stretch), replace(cfg, project_stretch=1.0)
-            )
-        return projected
 
 
 def load_planner(model: str | Path | None = None, config: PlannerConfig | None = None) -> Planner:

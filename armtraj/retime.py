@@ -27,6 +27,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 
 from armtraj.arm import Arm
+from armtraj.codegen import BufferedFunction, compiled
 from armtraj.ocp import Guess
 from armtraj.path import ArcPath
 
@@ -61,7 +62,7 @@ class Retimer:
         c = model.gravity(q)
         v = model.tool_velocity(q, dq)
         terms = ca.Function("path_terms", [q, dq, ddq], [a, b, c, ca.dot(v, v)])
-        self._terms = terms.map(self.config.grid + 1)
+        self._terms = BufferedFunction(compiled(terms.map(self.config.grid + 1)))
 
     def retime(self, problem, path: BSpline, N: int) -> Guess | None:
         """The fastest timing of ``path`` (a spline on s in [0, 1]) within the limits, sampled
@@ -73,7 +74,7 @@ class Retimer:
             return None
         sigma = np.linspace(0.0, arc.length, cfg.grid + 1)
         q, dq, ddq = arc.derivatives(sigma)
-        a, b, c, tool2 = (np.asarray(m).T for m in self._terms(q.T, dq.T, ddq.T))
+        a, b, c, tool2 = (m.T for m in self._terms(q.T, dq.T, ddq.T))
         if not all(np.all(np.isfinite(m)) for m in (a, b, c, tool2)):
             return None
 

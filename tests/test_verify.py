@@ -302,3 +302,22 @@ def test_solved_trajectory_passes():
     assert traj.status == "ok" and report.feasible, report.reason
     assert 0.99 < report.speed_ratio <= 1 + SPEED_RTOL  # minimum time rides the speed limit
     assert report.body_gap >= 0
+
+
+def test_profile_bound_over_a_span_is_an_upper_bound_and_tight():
+    # The fast check culls links by the profile's maximum under them: it must never be below
+    # the true maximum, and on short spans it should be close to it.
+    from armtraj.geometry import hera_body
+
+    body = hera_body()
+    lo, hi = body.x_range
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(lo, hi, 500)
+    x1 = np.minimum(x0 + rng.exponential(0.03, 500), hi)
+    bound = body.max_height_between(x0, x1)
+    for a, b, bd in zip(x0, x1, bound, strict=True):
+        true_max = body.height(np.linspace(a, b, 400)).max()
+        assert true_max <= bd + 1e-15
+        assert bd - true_max < 0.002
+    assert body.max_height_between(np.array([lo]), np.array([hi]))[0] == body.max_height()
+    assert body.max_height() >= body.height(np.linspace(lo, hi, 10001)).max()
