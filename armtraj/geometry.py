@@ -33,6 +33,16 @@ class Body:
         """The profile's exact maximum on its x range (ends or stationary points)."""
         return float(self._bin_maxima[0].max())
 
+    def max_abs_slope(self) -> float:
+        """The exact maximum of |dy/dx| on the x range (ends or stationary points of y')."""
+        lo, hi = self.x_range
+        slope = np.polyder(np.asarray(self.poly, float))
+        bend = np.polyder(slope) if len(slope) > 1 else np.zeros(1)
+        x = [lo, hi] + [
+            r.real for r in np.roots(bend) if abs(r.imag) < 1e-12 and lo <= r.real <= hi
+        ]
+        return float(np.max(np.abs(np.polyval(slope, np.asarray(x)))))
+
     def max_height_between(self, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
         """An upper bound of the profile's height on each span [x0, x1] (clipped to its x
         range; x0 <= x1): the exact maximum over the bins the span touches."""

@@ -12,8 +12,10 @@
    **refine** warm-starts the exact OCP (a solver built once per structure and reused) from
    the projected trajectory and runs at most ``refine_iterations`` IPOPT iterations.
 3. **check**: the fast checker (`armtraj.fastcheck`), stricter than the reference verifier.
-4. **fall back**: a candidate that fails the check is replaced by the exact multi-start
-   solution (``method: fallback-exact``), which is itself verified.
+4. **fall back**: when the candidate fails the check, a free-space certificate
+   (`armtraj.certify`, 2-link arms, milliseconds) first tries to prove that no collision-free
+   path exists (``status: infeasible``, ``method: certificate``); otherwise the exact
+   multi-start solution replaces the candidate (``method: fallback-exact``), itself verified.
 
 Every returned trajectory records its stages' wall times in ``extra["stages"]`` and whether
 the fallback was used in ``extra["fallback"]``.
@@ -30,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from armtraj.certify import CertifyConfig, proves_disconnected
 from armtraj.fastcheck import FastChecker
 from armtraj.ocp import Guess, MinTimeOCP, OCPConfig, Structure
 from armtraj.path import PathConfig, clear_path, fit_path
@@ -70,6 +73,8 @@ class PlannerConfig:
     project_stretch: float = 1.003  #: t_f stretch before projection: margin on speed limits
     fallback_starts: int = 4  #: multi-start count of the exact fallback
     fallback: bool = True  #: fall back to the exact solver when the check fails
+    #: before falling back, try to prove the task infeasible (None: never)
+    certify: CertifyConfig | None = CertifyConfig()
     torch_threads: int = 1  #: the network is small: threads cost more than they save
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
@@ -241,6 +246,23 @@ class Planner:
             cand.iterations = iterations
             cand.extra.update({"stages": stages, "fallback": False})
             return cand
+        rejected = {"method": cand.method, "check": cand.extra["check"]}
+        if self.config.certify is not None:
+            # Before seconds of exact search: is there anything to find?
+            t3 = time.perf_counter()
+            proved = proves_disconnected(problem, self.config.certify)
+            stages["certify_s"] = time.perf_counter() - t3
+            if proved:
+                return Trajectory.failure(
+                    problem.arm.n,
+                    "infeasible",
+                    "certificate",
+                    "proved: start and goal lie in different components of the collision-free "
+                    "configuration space (armtraj.certify)",
+                    solve_time_s=sum(stages.values()),
+                    iterations=iterations,
+                    extra={"stages": stages, "fallback": False, "rejected": rejected},
+                )
         from armtraj.exact import solve
 
         t3 = time.perf_counter()
@@ -253,7 +275,7 @@ class Planner:
             {
                 "stages": stages,
                 "fallback": True,
-                "rejected": {"method": cand.method, "check": cand.extra["check"]},
+                "rejected": rejected,
             }
         )
         return exact

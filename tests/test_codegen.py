@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -29,6 +31,9 @@ def test_compiled_function_matches_the_virtual_machine_and_is_cached(cache):
     rng = np.random.default_rng(0)
     X, Y = rng.normal(size=(3, 8)), rng.normal(size=(1, 4))
     fast = compiled(fn)
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        assert not fast.is_a("External")  # no compiler here: the VM stands in
+        return
     assert fast.is_a("External")
     for want, got in zip(fn(X, Y), fast(X, Y), strict=True):
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-14)

@@ -218,8 +218,17 @@ def test_shipped_model_plans_a_fresh_sample_feasibly():
         traj = planner.plan(problem)
         if traj.status == "ok":
             assert verify(problem, traj).feasible
-        else:  # only when the exact solver also finds nothing
-            assert traj.extra["fallback"] and traj.status in ("infeasible", "failed")
+        else:  # only when the exact solver also finds nothing, or nothing exists
+            assert traj.status in ("infeasible", "failed")
+            assert traj.extra["fallback"] or traj.method == "certificate"
+
+
+def test_a_provably_unreachable_goal_is_answered_without_the_exact_search(walled):
+    traj = Planner(None).plan(Problem.from_dict(walled), "project")
+    assert traj.status == "infeasible" and traj.method == "certificate"
+    assert traj.message.startswith("proved")
+    assert not traj.extra["fallback"] and "fallback_s" not in traj.extra["stages"]
+    assert traj.extra["rejected"]["check"]["feasible"] is False
 
 
 def test_demo_plans_the_paper_cases_and_writes_its_outputs(tmp_path):
