@@ -14,8 +14,10 @@
 3. **check**: the fast checker (`armtraj.fastcheck`), stricter than the reference verifier.
 4. **fall back**: when the candidate fails the check, a free-space certificate
    (`armtraj.certify`, 2-link arms, milliseconds) first tries to prove that no collision-free
-   path exists (``status: infeasible``, ``method: certificate``); otherwise the exact
-   multi-start solution replaces the candidate (``method: fallback-exact``), itself verified.
+   path exists (``status: infeasible``, ``method: certificate``); otherwise one more
+   candidate is planned from the shortest path of a coarse joint-space grid (``extra["rescued"]``),
+   and if that fails too the exact multi-start solution replaces the candidate
+   (``method: fallback-exact``), itself verified.
 
 Every returned trajectory records its stages' wall times in ``extra["stages"]`` and whether
 the fallback was used in ``extra["fallback"]``.
@@ -39,6 +41,7 @@ from armtraj.path import PathConfig, clear_path, fit_path
 from armtraj.problem import Problem
 from armtraj.projection import Projector, stretched
 from armtraj.retime import RetimeConfig, Retimer
+from armtraj.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.trajectory import Trajectory
 
 MODES = ("raw", "project", "refine")
@@ -75,6 +78,9 @@ class PlannerConfig:
     fallback: bool = True  #: fall back to the exact solver when the check fails
     #: before falling back, try to prove the task infeasible (None: never)
     certify: CertifyConfig | None = CertifyConfig()
+    #: before falling back, plan once more from the shortest path on this joint-space grid
+    #: (None: never)
+    rescue: SeedConfig | None = SeedConfig(cells_2link=31)
     torch_threads: int = 1  #: the network is small: threads cost more than they save
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
@@ -202,56 +208,16 @@ class Planner:
 
     def _finish(self, problem: Problem, guess: Guess, mode: str, predict_s: float) -> Trajectory:
         stages: dict[str, float] = {"predict_s": predict_s}
-        iterations = 0
-        if mode == "raw":
-            cand = _trajectory(guess, "raw")
-            report = self._timed_check(problem, cand, stages)
-        else:
-            projected, cand, report = self._project(problem, guess, stages)
-            if mode == "refine":
-                t0 = time.perf_counter()
-                # Circles far from the predicted path cannot become active in a few
-                # iterations: refine without them (a smaller NLP); the check sees them all.
-                near = _near_circles(problem, projected.q, self.config.prune_distance)
-                refined = self._ocp(near).solve(near, projected)
-                iterations = refined.iterations
-                refined.method = "refined"
-                stages["refine_s"] = time.perf_counter() - t0
-                refined_report = self._timed_check(problem, refined, stages)
-                # Keep the projection when the refined iterate fails the check or is slower
-                # (an iteration cap can end IPOPT anywhere).
-                if _passed(refined_report) and (not _passed(report) or refined.t_f <= cand.t_f):
-                    cand, report = refined, refined_report
-                    cand.status = "ok"  # a capped iterate that passes the check is a plan
-                else:
-                    cand.extra["refine_rejected"] = refined.status
+        cand, report, iterations = self._candidate(problem, guess, mode, stages)
         passed = _passed(report)
-        cand.extra = {k: v for k, v in cand.extra.items() if not k.startswith("_")}
-        cand.extra["check"] = (
-            None
-            if report is None
-            else {
-                "feasible": report.feasible,
-                "reason": report.reason,
-                "speed_ratio": report.speed_ratio,
-                "circle_gap": report.circle_gap,
-                "body_gap": report.body_gap,
-                "goal_q_error": report.goal_q_error,
-                "goal_qd_error": report.goal_qd_error,
-            }
-        )
         if passed or not self.config.fallback:
-            cand.status = "ok" if passed else "failed"
-            cand.solve_time_s = sum(stages.values())
-            cand.iterations = iterations
-            cand.extra.update({"stages": stages, "fallback": False})
-            return cand
-        rejected = {"method": cand.method, "check": cand.extra["check"]}
+            return self._finished(cand, report, stages, iterations, passed)
+        rejected = {"method": cand.method, "check": _check_record(report)}
         if self.config.certify is not None:
             # Before seconds of exact search: is there anything to find?
-            t3 = time.perf_counter()
+            t0 = time.perf_counter()
             proved = proves_disconnected(problem, self.config.certify)
-            stages["certify_s"] = time.perf_counter() - t3
+            stages["certify_s"] = time.perf_counter() - t0
             if proved:
                 return Trajectory.failure(
                     problem.arm.n,
@@ -263,22 +229,66 @@ class Planner:
                     iterations=iterations,
                     extra={"stages": stages, "fallback": False, "rejected": rejected},
                 )
+        if self.config.rescue is not None:
+            # The network's path goes the wrong way round: try the shortest free path of a
+            # coarse joint-space grid instead (tens of milliseconds, not seconds).
+            t0 = time.perf_counter()
+            paths = seed_paths(problem, self.config.rescue, 1)
+            own: dict[str, float] = {}
+            if paths:
+                seed = path_guess(problem, paths[0], self.param.N, self.config.rescue)
+                cand, report, more = self._candidate(
+                    problem, seed, "project" if mode == "raw" else mode, own
+                )
+                iterations += more
+            stages["rescue_s"] = time.perf_counter() - t0
+            if _passed(report) and paths:
+                cand.extra["rescued"] = {"rejected": rejected, "stages": own}
+                return self._finished(cand, report, stages, iterations, True)
         from armtraj.exact import solve
 
-        t3 = time.perf_counter()
+        t0 = time.perf_counter()
         exact = solve(problem, starts=self.config.fallback_starts, config=self.ocp_config)
-        stages["fallback_s"] = time.perf_counter() - t3
+        stages["fallback_s"] = time.perf_counter() - t0
         exact.method = "fallback-exact"
         exact.iterations += iterations
         exact.solve_time_s = sum(stages.values())
-        exact.extra.update(
-            {
-                "stages": stages,
-                "fallback": True,
-                "rejected": rejected,
-            }
-        )
+        exact.extra.update({"stages": stages, "fallback": True, "rejected": rejected})
         return exact
+
+    def _candidate(self, problem: Problem, guess: Guess, mode: str, stages: dict[str, float]):
+        """The mode's candidate from one guess, its check report and its solver iterations."""
+        if mode == "raw":
+            cand = _trajectory(guess, "raw")
+            return cand, self._timed_check(problem, cand, stages), 0
+        projected, cand, report = self._project(problem, guess, stages)
+        if mode != "refine":
+            return cand, report, 0
+        t0 = time.perf_counter()
+        # Circles far from the predicted path cannot become active in a few iterations:
+        # refine without them (a smaller NLP); the check sees them all.
+        near = _near_circles(problem, projected.q, self.config.prune_distance)
+        refined = self._ocp(near).solve(near, projected)
+        refined.method = "refined"
+        stages["refine_s"] = stages.get("refine_s", 0.0) + time.perf_counter() - t0
+        refined_report = self._timed_check(problem, refined, stages)
+        # Keep the projection when the refined iterate fails the check or is slower (an
+        # iteration cap can end IPOPT anywhere).
+        if _passed(refined_report) and (not _passed(report) or refined.t_f <= cand.t_f):
+            return refined, refined_report, refined.iterations
+        cand.extra["refine_rejected"] = refined.status
+        return cand, report, refined.iterations
+
+    @staticmethod
+    def _finished(cand: Trajectory, report, stages: dict, iterations: int, passed: bool):
+        """The candidate as the plan: status from the check, timings and check recorded."""
+        cand.extra = {k: v for k, v in cand.extra.items() if not k.startswith("_")}
+        cand.extra["check"] = _check_record(report)
+        cand.status = "ok" if passed else "failed"  # a capped iterate that passes is a plan
+        cand.solve_time_s = sum(stages.values())
+        cand.iterations = iterations
+        cand.extra.update({"stages": stages, "fallback": False})
+        return cand
 
     def _project(self, problem: Problem, guess: Guess, stages: dict[str, float]):
         """Path fit, circle clearing, retiming, projection and check (with one speed repair):
@@ -323,6 +333,21 @@ class Planner:
 
 def _passed(report) -> bool:
     return report is not None and report.feasible
+
+
+def _check_record(report) -> dict | None:
+    """The fast check's report as the trajectory records it (None: nothing to check)."""
+    if report is None:
+        return None
+    return {
+        "feasible": report.feasible,
+        "reason": report.reason,
+        "speed_ratio": report.speed_ratio,
+        "circle_gap": report.circle_gap,
+        "body_gap": report.body_gap,
+        "goal_q_error": report.goal_q_error,
+        "goal_qd_error": report.goal_qd_error,
+    }
 
 
 def _near_circles(problem: Problem, q: np.ndarray, distance: float) -> Problem:

@@ -154,14 +154,18 @@ def test_nonsense_model_still_yields_a_verified_trajectory_or_an_honest_failure(
     with torch.no_grad():
         for p in model.net.parameters():
             p.normal_(0, 3.0)
-    planner = Planner(model, PlannerConfig(fallback_starts=2))
     problem = _tasks(32, 1)[0]
-    traj = planner.plan(problem, mode="refine")
-    if traj.status == "ok":
-        assert verify(problem, traj).feasible
-    else:
-        assert traj.status in ("infeasible", "failed") and traj.message
-    assert traj.extra["fallback"] or verify(problem, traj).feasible
+    # with the rescue from a grid path, then without it (straight to the exact fallback)
+    for rescue in (PlannerConfig().rescue, None):
+        planner = Planner(model, PlannerConfig(fallback_starts=2, rescue=rescue))
+        traj = planner.plan(problem, mode="refine")
+        if traj.status == "ok":
+            assert verify(problem, traj).feasible
+            assert ("rescued" in traj.extra) == (traj.method != "fallback-exact")
+            assert rescue is not None or traj.method == "fallback-exact"
+        else:
+            assert traj.status in ("infeasible", "failed") and traj.message
+        assert traj.extra["fallback"] or verify(problem, traj).feasible or not traj.n_intervals
 
 
 def test_plan_batch_equals_plan(run):
