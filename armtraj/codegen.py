@@ -91,7 +91,8 @@ def _library(fn: ca.Function, compiler: str) -> Path:
 class BufferedFunction:
     """A CasADi function of dense inputs and outputs called with numpy arrays through its
     buffer interface: no DM conversions (converting a 12 x 900 output to numpy costs 0.4 ms,
-    the compiled call itself 0.03 ms). Outputs are fresh arrays of CasADi's shapes."""
+    the compiled call itself 0.03 ms). Outputs are fresh arrays of CasADi's shapes. One set of
+    buffers per instance: not for concurrent calls from several threads."""
 
     def __init__(self, fn: ca.Function):
         for i in range(fn.n_out()):

@@ -2,13 +2,13 @@
 
 One run measures, on the same tasks: the exact cold single start (the baseline of the
 speed-up) and the planner in each mode, task by task: `project` and `refine` as shipped (with
-the exact fallback), `raw` without it (with the fallback, raw would only time the exact
-solver: its prediction never passes on its own). `plan_batch` against a loop of `plan` is
-timed with the fallback off in every mode, so that both time the planner itself. Feasibility
-is always the reference verifier's; the gap is to the best exact multi-start solution
-(``--starts``), or to the `exact-multistart` results of an `armtraj eval` run on the same tasks
-(``--reference DIR``: the eval's tasks must be this distribution, seed and count), which saves
-solving them twice. Medians and ratios come from this one run.
+the infeasibility certificate, the rescue and the exact fallback), `raw` without them (with
+them, raw would only time the rest: its prediction never passes on its own). `plan_batch`
+against a loop of `plan` is timed with the fallback off in every mode, so that both time the
+planner itself. Feasibility is always the reference verifier's; the gap is to the best exact
+multi-start solution (``--starts``), or to the `exact-multistart` results of an `armtraj eval`
+run on the same tasks (``--reference DIR``: the eval's tasks must be this distribution, seed
+and count), which saves solving them twice. Medians and ratios come from this one run.
 
     python bench/bench_planner.py --n 200 --seed 0 --reference runs/eval200
     python bench/bench_planner.py --n 200 --seed 7 --starts 8
@@ -31,6 +31,19 @@ from armtraj.planner import MODES, Planner, PlannerConfig
 from armtraj.verify import verify
 
 REJECTION_REASONS = ("speed", "circle", "body", "goal", "torque", "diverged")
+#: What gave the planner's answer: its first candidate, the rescue from a grid path, the
+#: infeasibility certificate, the exact fallback, or nothing (a failed candidate, no fallback).
+ANSWERS = ("candidate", "rescue", "certificate", "fallback", "none")
+
+
+def answered_by(traj) -> str:
+    if traj.extra.get("fallback"):
+        return "fallback"
+    if traj.method == "certificate":
+        return "certificate"
+    if "rescued" in traj.extra:
+        return "rescue"
+    return "candidate" if traj.status == "ok" else "none"
 
 
 def pct(values, q) -> float:
@@ -58,6 +71,21 @@ def reference_from_eval(folder: Path, ids: list[str], wait_s: float = 0) -> list
     return [found[i] for i in ids]
 
 
+def loop_against_batch(planner, tasks, mode: str, repeats: int) -> tuple[float, float]:
+    """Seconds per task of a loop of `plan` and of one `plan_batch`, alternated ``repeats``
+    times (medians: one pass is at the mercy of whatever else the machine does)."""
+    loop, batch = [], []
+    for _ in range(repeats):
+        began = time.perf_counter()
+        for p in tasks:
+            planner.plan(p, mode)
+        loop.append((time.perf_counter() - began) / len(tasks))
+        began = time.perf_counter()
+        planner.plan_batch(tasks, mode)
+        batch.append((time.perf_counter() - began) / len(tasks))
+    return float(np.median(loop)), float(np.median(batch))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200)
@@ -66,6 +94,7 @@ def main() -> None:
     ap.add_argument("--reference", type=Path, help="an `armtraj eval` folder to take it from")
     ap.add_argument("--wait-minutes", type=float, default=0, help="for a --reference eval")
     ap.add_argument("--model", default=None, help="run folder (default: the shipped model)")
+    ap.add_argument("--repeats", type=int, default=3, help="of the loop-against-batch timing")
     ap.add_argument("--json", help="also write the results here")
     args = ap.parse_args()
 
@@ -95,7 +124,7 @@ def main() -> None:
     runs = {}
     for mode in MODES:
         shipped = bare if mode == "raw" else planner
-        lat, outcomes, viol, stages = [], [], [], []
+        lat, outcomes, viol, stages, answers = [], [], [], [], []
         for p in tasks:
             began = time.perf_counter()
             traj = shipped.plan(p, mode)
@@ -105,24 +134,39 @@ def main() -> None:
                 stages.append(traj.extra.get("stages", {}))
             ok = traj.status == "ok" and verify(p, traj).feasible
             outcomes.append((ok, fb, traj.t_f))
-            check = traj.extra.get("rejected", {}).get("check") if fb else traj.extra.get("check")
+            answers.append(answered_by(traj))
+            # the first candidate's check: kept where a rescue, certificate or fallback followed
+            first = traj.extra.get("rescued", traj.extra).get("rejected") or traj.extra
+            check = first.get("check")
             if check and not check.get("feasible"):
                 viol.append(check.get("reason", ""))
         print(f"{mode}: done", file=sys.stderr, flush=True)
-        began = time.perf_counter()
-        for p in tasks:
-            bare.plan(p, mode)
-        loop_each = (time.perf_counter() - began) / len(tasks)
-        began = time.perf_counter()
-        bare.plan_batch(tasks, mode)
-        batch_each = (time.perf_counter() - began) / len(tasks)
-        runs[mode] = (shipped.config.fallback, lat, outcomes, viol, stages, loop_each, batch_each)
+        loop_each, batch_each = loop_against_batch(bare, tasks, mode, args.repeats)
+        runs[mode] = (
+            shipped.config.fallback,
+            lat,
+            outcomes,
+            viol,
+            stages,
+            loop_each,
+            batch_each,
+            answers,
+        )
 
     if args.reference is not None:
         reference = reference_from_eval(args.reference, ids, args.wait_minutes * 60)
     solvable = [i for i, t in enumerate(reference) if t is not None]
     rows = []
-    for mode, (fallback, lat, outcomes, viol, stages, loop_each, batch_each) in runs.items():
+    for mode, (
+        fallback,
+        lat,
+        outcomes,
+        viol,
+        stages,
+        loop_each,
+        batch_each,
+        answers,
+    ) in runs.items():
         feas = [outcomes[i][0] for i in solvable]
         nofb = [outcomes[i][0] and not outcomes[i][1] for i in solvable]
         gaps = [outcomes[i][2] / reference[i] - 1 for i in solvable if outcomes[i][0]]
@@ -146,6 +190,10 @@ def main() -> None:
                     for k in sorted({k for s in stages for k in s})
                 },
                 "candidate_rejections": {k: sum(k in v for v in viol) for k in REJECTION_REASONS},
+                "answered_by": {k: answers.count(k) for k in ANSWERS},
+                "answered_by_solvable": {
+                    k: [answers[i] for i in solvable].count(k) for k in ANSWERS
+                },
             }
         )
 
@@ -189,6 +237,10 @@ def main() -> None:
         print(
             f"{r['mode']}: candidates rejected by the fast check, by reason: "
             f"{r['candidate_rejections']}"
+        )
+        print(
+            f"{r['mode']}: answered by (all tasks) {r['answered_by']}; "
+            f"(solved tasks) {r['answered_by_solvable']}"
         )
     if args.json:
         with open(args.json, "w") as f:
