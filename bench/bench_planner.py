@@ -20,6 +20,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +70,20 @@ def reference_from_eval(folder: Path, ids: list[str], wait_s: float = 0) -> list
             f"(e.g. {missing[0]}); run the eval on the same distribution, seed and n"
         )
     return [found[i] for i in ids]
+
+
+@dataclass
+class ModeRun:
+    """One mode's results, task by task, and its loop-against-batch timing."""
+
+    fallback: bool
+    latency: list[float]  #: seconds per plan call
+    outcomes: list[tuple[bool, bool, float]]  #: (verified, fell back, t_f)
+    rejections: list[str]  #: reasons the first candidate failed the fast check
+    stages: list[dict]  #: stage times of the plans that did not fall back
+    loop_each: float
+    batch_each: float
+    answers: list[str]  #: who answered (ANSWERS)
 
 
 def loop_against_batch(planner, tasks, mode: str, repeats: int) -> tuple[float, float]:
@@ -142,38 +157,29 @@ def main() -> None:
                 viol.append(check.get("reason", ""))
         print(f"{mode}: done", file=sys.stderr, flush=True)
         loop_each, batch_each = loop_against_batch(bare, tasks, mode, args.repeats)
-        runs[mode] = (
-            shipped.config.fallback,
-            lat,
-            outcomes,
-            viol,
-            stages,
-            loop_each,
-            batch_each,
-            answers,
+        runs[mode] = ModeRun(
+            shipped.config.fallback, lat, outcomes, viol, stages, loop_each, batch_each, answers
         )
 
     if args.reference is not None:
         reference = reference_from_eval(args.reference, ids, args.wait_minutes * 60)
     solvable = [i for i, t in enumerate(reference) if t is not None]
     rows = []
-    for mode, (
-        fallback,
-        lat,
-        outcomes,
-        viol,
-        stages,
-        loop_each,
-        batch_each,
-        answers,
-    ) in runs.items():
+    for mode, run in runs.items():
+        lat, outcomes, viol, stages, answers = (
+            run.latency,
+            run.outcomes,
+            run.rejections,
+            run.stages,
+            run.answers,
+        )
         feas = [outcomes[i][0] for i in solvable]
         nofb = [outcomes[i][0] and not outcomes[i][1] for i in solvable]
         gaps = [outcomes[i][2] / reference[i] - 1 for i in solvable if outcomes[i][0]]
         rows.append(
             {
                 "mode": mode,
-                "fallback": fallback,
+                "fallback": run.fallback,
                 "verified_pct": 100 * np.mean(feas),
                 "verified_without_fallback_pct": 100 * np.mean(nofb),
                 "latency_median_ms": 1e3 * np.median(lat),
@@ -183,8 +189,8 @@ def main() -> None:
                 "speedup_vs_exact_cold": cold_median / np.median(lat),
                 "gap_median_pct": 100 * pct(gaps, 50),
                 "gap_p95_pct": 100 * pct(gaps, 95),
-                "plan_loop_ms_per_task": 1e3 * loop_each,
-                "plan_batch_ms_per_task": 1e3 * batch_each,
+                "plan_loop_ms_per_task": 1e3 * run.loop_each,
+                "plan_batch_ms_per_task": 1e3 * run.batch_each,
                 "stage_median_ms_without_fallback": {
                     k: 1e3 * pct([s.get(k) for s in stages if k in s], 50)
                     for k in sorted({k for s in stages for k in s})
