@@ -27,6 +27,7 @@ import numpy as np
 from scipy import ndimage
 
 from armtraj.arm import MOUNT_RADIUS
+from armtraj.geometry import segment_point_distance
 from armtraj.problem import Problem
 
 
@@ -74,7 +75,7 @@ def free_map(problem: Problem, cfg: CertifyConfig) -> np.ndarray:
         if radius <= 0:
             continue
         centre = np.array([cx, cy])
-        link1_blocked |= _segment_distance(np.zeros(2), elbow, centre) < radius
+        link1_blocked |= segment_point_distance(np.zeros(2), elbow, centre) < radius
         # link 2: the arc of directions phi = q1 + q2 whose segment cuts the shrunk circle
         offset = centre - elbow
         d = np.linalg.norm(offset, axis=1)
@@ -95,12 +96,6 @@ def free_map(problem: Problem, cfg: CertifyConfig) -> np.ndarray:
     free = np.cumsum(blocked, axis=1)[:, :G] == 0
     free[link1_blocked] = False
     return free
-
-
-def _segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    ab = b - a
-    lam = np.clip(((c - a) * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)
-    return np.linalg.norm(a + lam[:, None] * ab - c, axis=-1)
 
 
 def _mark_arcs(blocked: np.ndarray, centre: np.ndarray, half: np.ndarray, G: int) -> None:

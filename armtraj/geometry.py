@@ -35,12 +35,8 @@ class Body:
 
     def max_abs_slope(self) -> float:
         """The exact maximum of |dy/dx| on the x range (ends or stationary points of y')."""
-        lo, hi = self.x_range
         slope = np.polyder(np.asarray(self.poly, float))
-        bend = np.polyder(slope) if len(slope) > 1 else np.zeros(1)
-        x = [lo, hi] + [
-            r.real for r in np.roots(bend) if abs(r.imag) < 1e-12 and lo <= r.real <= hi
-        ]
+        x = [*self.x_range, *self._stationary_points(slope)]
         return float(np.max(np.abs(np.polyval(slope, np.asarray(x)))))
 
     def max_height_between(self, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
@@ -62,17 +58,22 @@ class Body:
         lo, hi = self.x_range
         edges = np.linspace(lo, hi, _PROFILE_BINS + 1)
         best = np.maximum(self.height(edges[:-1]), self.height(edges[1:]))
-        poly = np.asarray(self.poly, float)
-        roots = np.roots(np.polyder(poly)) if len(poly) > 1 else []
-        for r in roots:
-            if abs(r.imag) < 1e-12 and lo <= r.real <= hi:
-                i = min(int((r.real - lo) / (hi - lo) * _PROFILE_BINS), _PROFILE_BINS - 1)
-                best[i] = max(best[i], float(self.height(r.real)))
+        for x in self._stationary_points(np.asarray(self.poly, float)):
+            i = min(int((x - lo) / (hi - lo) * _PROFILE_BINS), _PROFILE_BINS - 1)
+            best[i] = max(best[i], float(self.height(x)))
         table = [best]
         while 2 ** len(table) <= _PROFILE_BINS:
             prev, half = table[-1], 2 ** (len(table) - 1)
             table.append(np.maximum(prev, np.append(prev[half:], np.full(half, -np.inf))))
         return np.array(table)
+
+    def _stationary_points(self, poly: np.ndarray) -> list[float]:
+        """Real zeros of poly's derivative inside the x range."""
+        if len(poly) < 2:
+            return []
+        lo, hi = self.x_range
+        roots = np.roots(np.polyder(poly))
+        return [r.real for r in roots if abs(r.imag) < 1e-12 and lo <= r.real <= hi]
 
     def to_json(self) -> str | dict:
         if self.name == "hera":

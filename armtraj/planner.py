@@ -117,7 +117,7 @@ class Planner:
         self.ocp_config = OCPConfig(N=self.param.N)
         self._ocps: dict[Structure, MinTimeOCP] = {}
         self._checkers: dict[Any, FastChecker] = {}
-        self._projectors: dict[Structure, Projector] = {}
+        self._projectors: dict[Any, Projector] = {}
         self._retimers: dict[Any, Retimer] = {}
 
     # -- building blocks, cached per structure ---------------------------------------------
@@ -142,7 +142,9 @@ class Planner:
         return self._retimers[key]
 
     def _projector(self, problem: Problem) -> Projector:
-        key = Structure.of(problem)
+        # The collocation equations depend on the arm alone: one projector serves every
+        # circle count (built from whichever OCP of that arm comes first).
+        key = replace(problem.arm, joint_limits=None)
         if key not in self._projectors:
             self._projectors[key] = Projector(self._ocp(problem))
         return self._projectors[key]
@@ -235,6 +237,7 @@ class Planner:
             t0 = time.perf_counter()
             paths = seed_paths(problem, self.config.rescue, 1)
             own: dict[str, float] = {}
+            report = None
             if paths:
                 seed = path_guess(problem, paths[0], self.param.N, self.config.rescue)
                 cand, report, more = self._candidate(
@@ -242,7 +245,7 @@ class Planner:
                 )
                 iterations += more
             stages["rescue_s"] = time.perf_counter() - t0
-            if _passed(report) and paths:
+            if _passed(report):
                 cand.extra["rescued"] = {"rejected": rejected, "stages": own}
                 return self._finished(cand, report, stages, iterations, True)
         from armtraj.exact import solve

@@ -43,7 +43,7 @@ def stretched(guess: Guess, stretch: float) -> Guess:
 
 
 class Projector:
-    """Built once per OCP structure; ``project`` takes a few tenths of a millisecond a step."""
+    """Built once per arm (from any OCP of it); a projection step takes tenths of a ms."""
 
     def __init__(self, ocp: MinTimeOCP):
         self.ocp = ocp
