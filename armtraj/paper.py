@@ -55,9 +55,9 @@ def reproduce_paper(out_dir: str | Path, starts: int = 4) -> list[dict]:
     solve_time_s, feasible), ``table.md``, ``case<k>.problem.json``, ``case<k>.json`` and
     ``case<k>.png`` into ``out_dir``; returns the rows.
     """
-    from armtraj.exact import solve
+    from armtraj.check.verifier import verify
+    from armtraj.ocp.exact import solve
     from armtraj.plotting import plot_trajectory
-    from armtraj.verify import verify
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,7 +10,9 @@ from typing import Any
 import numpy as np
 
 from armtraj.arm import Arm, preset
+from armtraj.errors import InputError
 from armtraj.geometry import Body, hera_body, pose_clearance
+from armtraj.io import read_json, write_json
 
 SCHEMA = "armtraj.problem/1"
 _KEYS = {"schema", "arm", "start", "goal", "circles", "body", "clearance", "tool_speed_limit"}
@@ -28,28 +29,24 @@ _ARM_KEYS = {
 _ARM_REQUIRED = _ARM_KEYS - {"gravity", "joint_limits"}
 
 
-class ProblemError(ValueError):
-    """A problem (or trajectory) file that cannot be used; the message names the field."""
-
-
 def _number(value: Any, name: str, *, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProblemError(f"{name}: expected a number, got {value!r}")
+        raise InputError(f"{name}: expected a number, got {value!r}")
     value = float(value)
     if not math.isfinite(value):
-        raise ProblemError(f"{name}: must be finite, got {value}")
+        raise InputError(f"{name}: must be finite, got {value}")
     if positive and value <= 0:
-        raise ProblemError(f"{name}: must be positive, got {value}")
+        raise InputError(f"{name}: must be positive, got {value}")
     if nonneg and value < 0:
-        raise ProblemError(f"{name}: must not be negative, got {value}")
+        raise InputError(f"{name}: must not be negative, got {value}")
     return value
 
 
 def _vector(value: Any, name: str, n: int | None = None, **checks: bool) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)):
-        raise ProblemError(f"{name}: expected a list of numbers, got {value!r}")
+        raise InputError(f"{name}: expected a list of numbers, got {value!r}")
     if n is not None and len(value) != n:
-        raise ProblemError(f"{name}: expected {n} values, got {len(value)}")
+        raise InputError(f"{name}: expected {n} values, got {len(value)}")
     return tuple(_number(v, f"{name}[{i}]", **checks) for i, v in enumerate(value))
 
 
@@ -58,28 +55,28 @@ def parse_arm(value: Any) -> Arm:
         try:
             return preset(value)
         except KeyError as err:
-            raise ProblemError(f"arm: {err.args[0]}") from None
+            raise InputError(f"arm: {err.args[0]}") from None
     if not isinstance(value, dict):
-        raise ProblemError(f"arm: expected a preset name or an object, got {value!r}")
+        raise InputError(f"arm: expected a preset name or an object, got {value!r}")
     unknown = set(value) - _ARM_KEYS
     if unknown:
-        raise ProblemError(f"arm: unknown keys {sorted(unknown)}")
+        raise InputError(f"arm: unknown keys {sorted(unknown)}")
     missing = _ARM_REQUIRED - set(value)
     if missing:
-        raise ProblemError(f"arm: missing keys {sorted(missing)}")
+        raise InputError(f"arm: missing keys {sorted(missing)}")
     lengths = _vector(value["lengths"], "arm.lengths", positive=True)
     n = len(lengths)
     if n < 2:
-        raise ProblemError(f"arm.lengths: an arm needs at least 2 links, got {n}")
+        raise InputError(f"arm.lengths: an arm needs at least 2 links, got {n}")
     joint_limits = None
     if value.get("joint_limits") is not None:
         raw = value["joint_limits"]
         if not isinstance(raw, (list, tuple)) or len(raw) != n:
-            raise ProblemError(f"arm.joint_limits: expected {n} [lo, hi] pairs")
+            raise InputError(f"arm.joint_limits: expected {n} [lo, hi] pairs")
         joint_limits = tuple(_vector(p, f"arm.joint_limits[{i}]", 2) for i, p in enumerate(raw))
         for i, (lo, hi) in enumerate(joint_limits):
             if lo >= hi:
-                raise ProblemError(f"arm.joint_limits[{i}]: lo must be below hi, got {lo}, {hi}")
+                raise InputError(f"arm.joint_limits[{i}]: lo must be below hi, got {lo}, {hi}")
     return Arm(
         lengths=lengths,
         com=_vector(value["com"], "arm.com", n, nonneg=True),
@@ -98,19 +95,19 @@ def parse_body(value: Any) -> Body | None:
     if value == "hera":
         return hera_body()
     if not isinstance(value, dict):
-        raise ProblemError(f'body: expected "hera", null or an object, got {value!r}')
+        raise InputError(f'body: expected "hera", null or an object, got {value!r}')
     unknown = set(value) - {"poly", "x_range"}
     if unknown:
-        raise ProblemError(f"body: unknown keys {sorted(unknown)}")
+        raise InputError(f"body: unknown keys {sorted(unknown)}")
     for key in ("poly", "x_range"):
         if key not in value:
-            raise ProblemError(f"body: missing key {key!r}")
+            raise InputError(f"body: missing key {key!r}")
     poly = _vector(value["poly"], "body.poly")
     if not poly:
-        raise ProblemError("body.poly: needs at least one coefficient")
+        raise InputError("body.poly: needs at least one coefficient")
     lo, hi = _vector(value["x_range"], "body.x_range", 2)
     if lo >= hi:
-        raise ProblemError(f"body.x_range: lo must be below hi, got {lo}, {hi}")
+        raise InputError(f"body.x_range: lo must be below hi, got {lo}, {hi}")
     return Body(poly=poly, x_range=(lo, hi))
 
 
@@ -132,19 +129,19 @@ class Problem:
     @classmethod
     def from_dict(cls, d: Any) -> Problem:
         if not isinstance(d, dict):
-            raise ProblemError(f"problem: expected a JSON object, got {type(d).__name__}")
+            raise InputError(f"problem: expected a JSON object, got {type(d).__name__}")
         if d.get("schema") != SCHEMA:
-            raise ProblemError(f"schema: expected {SCHEMA!r}, got {d.get('schema')!r}")
+            raise InputError(f"schema: expected {SCHEMA!r}, got {d.get('schema')!r}")
         unknown = set(d) - _KEYS
         if unknown:
-            raise ProblemError(f"problem: unknown keys {sorted(unknown)}")
+            raise InputError(f"problem: unknown keys {sorted(unknown)}")
         for key in ("arm", "start", "goal"):
             if key not in d:
-                raise ProblemError(f"{key}: missing")
+                raise InputError(f"{key}: missing")
         arm = parse_arm(d["arm"])
         raw_circles = d.get("circles", [])
         if not isinstance(raw_circles, (list, tuple)):
-            raise ProblemError(f"circles: expected a list of [x, y, r], got {raw_circles!r}")
+            raise InputError(f"circles: expected a list of [x, y, r], got {raw_circles!r}")
         circles = tuple(_vector(c, f"circles[{i}]", 3) for i, c in enumerate(raw_circles))
         tool = d.get("tool_speed_limit")
         return cls(
@@ -176,33 +173,33 @@ class Problem:
         }
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        write_json(path, self.to_dict())
 
     @property
     def circles_array(self) -> np.ndarray:
         return np.asarray(self.circles, float).reshape(-1, 3)
 
     def validate(self) -> None:
-        """Checks that hold however the problem was made; raises ProblemError naming the field."""
+        """Checks that hold however the problem was made; raises InputError naming the field."""
         n = self.arm.n
         for name in ("start", "goal"):
             value = getattr(self, name)
             if len(value) != n:
-                raise ProblemError(f"{name}: expected {n} values, got {len(value)}")
+                raise InputError(f"{name}: expected {n} values, got {len(value)}")
             if not all(math.isfinite(v) for v in value):
-                raise ProblemError(f"{name}: must be finite")
+                raise InputError(f"{name}: must be finite")
         for i, (x, y, r) in enumerate(self.circles):
             if not all(math.isfinite(v) for v in (x, y, r)):
-                raise ProblemError(f"circles[{i}]: must be finite")
+                raise InputError(f"circles[{i}]: must be finite")
             if r <= 0:
-                raise ProblemError(f"circles[{i}]: radius must be positive, got {r}")
+                raise InputError(f"circles[{i}]: radius must be positive, got {r}")
         if self.arm.joint_limits is not None:
             for name in ("start", "goal"):
                 for i, (v, (lo, hi)) in enumerate(
                     zip(getattr(self, name), self.arm.joint_limits, strict=True)
                 ):
                     if not lo <= v <= hi:
-                        raise ProblemError(
+                        raise InputError(
                             f"{name}[{i}]: {v} is outside arm.joint_limits[{i}] [{lo}, {hi}]"
                         )
         for name in ("start", "goal"):
@@ -212,16 +209,4 @@ class Problem:
                 )
             )
             if gap < 0:
-                raise ProblemError(f"{name}: pose is in collision (penetration {-gap:.4f} m)")
-
-
-def read_json(path: str | Path, what: str) -> Any:
-    """Read a JSON file, turning missing files and syntax errors into ProblemError."""
-    try:
-        text = Path(path).read_text()
-    except OSError as err:
-        raise ProblemError(f"{what} file {path}: {err.strerror}") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as err:
-        raise ProblemError(f"{what} file {path}: invalid JSON ({err})") from None
+                raise InputError(f"{name}: pose is in collision (penetration {-gap:.4f} m)")

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from armtraj.problem import ProblemError, read_json
+from armtraj.problem import InputError, read_json
 
 SCHEMA = "armtraj.trajectory/1"
 STATUSES = ("ok", "infeasible", "failed")
@@ -80,32 +80,32 @@ class Trajectory:
     @classmethod
     def from_dict(cls, d: Any) -> Trajectory:
         if not isinstance(d, dict):
-            raise ProblemError(f"trajectory: expected a JSON object, got {type(d).__name__}")
+            raise InputError(f"trajectory: expected a JSON object, got {type(d).__name__}")
         if d.get("schema") != SCHEMA:
-            raise ProblemError(f"schema: expected {SCHEMA!r}, got {d.get('schema')!r}")
+            raise InputError(f"schema: expected {SCHEMA!r}, got {d.get('schema')!r}")
         for key in ("t", "q", "qd", "tau", "status", "method"):
             if key not in d:
-                raise ProblemError(f"{key}: missing")
+                raise InputError(f"{key}: missing")
         try:
             t = np.asarray(d["t"], float).reshape(-1)
             q, qd, tau = (np.asarray(d[k], float) for k in ("q", "qd", "tau"))
         except (TypeError, ValueError) as err:
-            raise ProblemError(f"trajectory arrays: not numeric ({err})") from None
+            raise InputError(f"trajectory arrays: not numeric ({err})") from None
         if d["status"] not in STATUSES:
-            raise ProblemError(f"status: expected one of {STATUSES}, got {d['status']!r}")
+            raise InputError(f"status: expected one of {STATUSES}, got {d['status']!r}")
         if len(t):
             for name, arr in (("q", q), ("qd", qd), ("tau", tau)):
                 if arr.ndim != 2:
-                    raise ProblemError(f"{name}: expected a list of rows")
+                    raise InputError(f"{name}: expected a list of rows")
                 if not np.all(np.isfinite(arr)):
-                    raise ProblemError(f"{name}: must be finite")
+                    raise InputError(f"{name}: must be finite")
             if q.shape != qd.shape or q.shape[0] != len(t) or tau.shape != (len(t) - 1, q.shape[1]):
-                raise ProblemError(
+                raise InputError(
                     f"shapes: t {t.shape}, q {q.shape}, qd {qd.shape}, tau {tau.shape} "
                     "(expected N+1, (N+1) x n, (N+1) x n, N x n)"
                 )
             if not np.all(np.isfinite(t)) or t[0] != 0 or np.any(np.diff(t) <= 0):
-                raise ProblemError("t: must increase strictly from 0")
+                raise InputError("t: must increase strictly from 0")
         extra = {k: v for k, v in d.items() if k not in _CORE_KEYS}
         n = q.shape[1] if q.ndim == 2 else 0
         return cls(
@@ -142,3 +142,16 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None if math.isnan(value) else (1e308 if value > 0 else -1e308)
     return value
+
+
+@dataclass
+class Guess:
+    """An initial guess on the OCP grid (knots) and, optionally, IPOPT multipliers."""
+
+    t_f: float
+    q: np.ndarray  #: (N+1) x n
+    qd: np.ndarray  #: (N+1) x n
+    tau: np.ndarray  #: N x n
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+    nodes: np.ndarray | None = None  #: (K+1) x 2n states at every collocation node, if known

@@ -22,7 +22,7 @@ from collections import Counter
 
 import numpy as np
 
-from armtraj.certify import proves_disconnected
+from armtraj.check.certificate import proves_disconnected
 from armtraj.datagen.dataset import load_record
 from armtraj.datagen.distributions import get_distribution
 from armtraj.geometry import pose_clearance

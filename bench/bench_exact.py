@@ -21,10 +21,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
-from armtraj.exact import solve
-from armtraj.ocp import OCPConfig, Structure, ocp_for
-from armtraj.verify import verify
+from armtraj.ocp.exact import solve
+from armtraj.ocp.structure import OCPConfig, Structure
+from armtraj.ocp.transcription import ocp_for
 
 
 @dataclass(frozen=True)

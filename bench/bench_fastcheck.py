@@ -21,11 +21,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from armtraj.check.fastcheck import FastChecker
+from armtraj.check.verifier import simulate, verify
 from armtraj.datagen.dataset import load_record
-from armtraj.fastcheck import FastChecker
 from armtraj.geometry import circle_gaps
-from armtraj.problem import ProblemError
-from armtraj.verify import simulate, verify
+from armtraj.problem import InputError
 
 TORQUE_SCALES = (1.0, 0.99999, 0.9999, 1.0005)
 TIME_SCALES = (1.0, 0.999, 0.998, 0.997)
@@ -49,7 +49,7 @@ def variants(problem, traj, rng):
         circles[j] = (x, y, r + closest + offset)
         try:
             grown = replace(problem, circles=tuple(circles))
-        except ProblemError:  # the grown circle covers the start or goal pose
+        except InputError:  # the grown circle covers the start or goal pose
             continue
         yield f"circle {offset * 1e3:+.2f} mm", grown, traj
 
@@ -66,7 +66,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="seed of the torque jitter")
     args = ap.parse_args()
 
-    from armtraj.planner import Planner, PlannerConfig
+    from armtraj.planner.pipeline import Planner, PlannerConfig
 
     planner = Planner(config=PlannerConfig(fallback=False))
     rng = np.random.default_rng(args.seed)

@@ -17,7 +17,8 @@ import numpy as np
 
 from armtraj.datagen.dataset import load_arrays, load_record
 from armtraj.models.parameterisation import Parameterisation
-from armtraj.ocp import MinTimeOCP, OCPConfig, Structure
+from armtraj.ocp.structure import OCPConfig, Structure
+from armtraj.ocp.transcription import MinTimeOCP
 from armtraj.train.loop import prepare
 
 

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
-from armtraj.exact import solve
-from armtraj.ocp import Structure
-from armtraj.planner import MODES, Planner, PlannerConfig
-from armtraj.verify import verify
+from armtraj.ocp.exact import solve
+from armtraj.ocp.structure import Structure
+from armtraj.planner.pipeline import MODES, Planner, PlannerConfig
 
 REJECTION_REASONS = ("speed", "circle", "body", "goal", "torque", "diverged")
 #: What gave the planner's answer: its first candidate, the rescue from a grid path, the

@@ -21,8 +21,8 @@ import numpy as np
 
 
 def _exact_rows(dist, name: str, seed: int, n: int, starts: int, cache: Path) -> dict[int, dict]:
-    from armtraj.exact import solve
-    from armtraj.verify import verify
+    from armtraj.check.verifier import verify
+    from armtraj.ocp.exact import solve
 
     rows: dict[int, dict] = {}
     if cache.exists():
@@ -96,8 +96,8 @@ def main() -> None:
     if not args.model:
         parser.error("--model is required unless --exact-only")
 
+    from armtraj.check.verifier import verify
     from armtraj.envs.baselines import EnvConfig, Policy, load_policy, rollout
-    from armtraj.verify import verify
 
     if args.model == "pd":
         env = EnvConfig(action_mode="acceleration")

@@ -40,11 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
-from armtraj.exact import solve
+from armtraj.check.verifier import verify
 from armtraj.geometry import body_gaps, circle_gaps, pose_clearance
+from armtraj.ocp.exact import solve
 from armtraj.paper import PAPER_CASES, load_case
 from armtraj.problem import Problem
-from armtraj.verify import verify
 
 #: A circle or the body counts as active when the optimum comes this close (m) to the margin.
 ACTIVE_TOL = 1e-3
@@ -85,7 +85,7 @@ def problem_with(case: int, circles: list[list[float]]) -> Problem:
 
 def evaluate(problem: Problem, starts: int) -> Outcome:
     """Solve, verify and measure the gaps to every obstacle along the verified motion."""
-    from armtraj.verify import simulate
+    from armtraj.check.verifier import simulate
 
     traj = solve(problem, starts=starts)
     if traj.status != "ok":

@@ -177,9 +177,9 @@ def run_ray(
     try:
         import ray
     except ModuleNotFoundError:
-        from armtraj.cli import UsageError
+        from armtraj.cli.app import InputError
 
-        raise UsageError("--backend ray needs Ray: pip install 'armtraj[cluster]'") from None
+        raise InputError("--backend ray needs Ray: pip install 'armtraj[cluster]'") from None
 
     env = dict(THREAD_ENV)
     if os.environ.get(FAULT_ENV):

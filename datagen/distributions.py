@@ -17,7 +17,7 @@ import numpy as np
 
 from armtraj.arm import REST_POSES
 from armtraj.geometry import circle_gaps, pose_clearance
-from armtraj.problem import Problem, ProblemError, _number, _vector, parse_arm, parse_body
+from armtraj.problem import InputError, Problem, _number, _vector, parse_arm, parse_body
 
 #: Redraws of one circle before it is dropped (DESIGN.md).
 CIRCLE_TRIES = 100
@@ -51,22 +51,20 @@ class TaskDistribution:
         n = arm.n
         if len(self.goal_ranges) != n:
             got = len(self.goal_ranges)
-            raise ProblemError(f"goal_ranges: expected {n} [lo, hi] ranges, got {got}")
+            raise InputError(f"goal_ranges: expected {n} [lo, hi] ranges, got {got}")
         if self.start is not None and len(self.start) != n:
-            raise ProblemError(f"start: expected {n} values, got {len(self.start)}")
+            raise InputError(f"start: expected {n} values, got {len(self.start)}")
         for name in ("circle_rho", "circle_angle", "circle_radius", "circle_count"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-                raise ProblemError(
-                    f"{name}: expected finite [lo, hi] with lo <= hi, got {[lo, hi]}"
-                )
+                raise InputError(f"{name}: expected finite [lo, hi] with lo <= hi, got {[lo, hi]}")
         for i, (lo, hi) in enumerate(self.goal_ranges):
             if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-                raise ProblemError(f"goal_ranges[{i}]: expected finite [lo, hi], got {[lo, hi]}")
+                raise InputError(f"goal_ranges[{i}]: expected finite [lo, hi], got {[lo, hi]}")
         if self.circle_count[0] < 0 or self.circle_radius[0] <= 0:
-            raise ProblemError("circle_count and circle_radius: must be positive")
+            raise InputError("circle_count and circle_radius: must be positive")
         if self.clearance < 0 or self.min_move < 0:
-            raise ProblemError("clearance and min_move: must not be negative")
+            raise InputError("clearance and min_move: must not be negative")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -76,22 +74,22 @@ class TaskDistribution:
     @classmethod
     def from_dict(cls, d: dict) -> TaskDistribution:
         if not isinstance(d, dict):
-            raise ProblemError("distribution: expected a mapping")
+            raise InputError("distribution: expected a mapping")
         known = {f for f in cls.__dataclass_fields__ if not f.startswith("_")}
         unknown = set(d) - known
         if unknown:
-            raise ProblemError(f"distribution: unknown keys {sorted(unknown)}")
+            raise InputError(f"distribution: unknown keys {sorted(unknown)}")
         d = dict(d)
         if "goal_ranges" in d:
             ranges = d["goal_ranges"]
             if not isinstance(ranges, (list, tuple)):
-                raise ProblemError(f"goal_ranges: expected a list of [lo, hi], got {ranges!r}")
+                raise InputError(f"goal_ranges: expected a list of [lo, hi], got {ranges!r}")
             d["goal_ranges"] = tuple(_pair(r, f"goal_ranges[{i}]") for i, r in enumerate(ranges))
         for key in ("circle_count", "circle_rho", "circle_angle", "circle_radius"):
             if key in d:
                 d[key] = _pair(d[key], key)
         if "circle_count" in d and not all(float(v).is_integer() for v in d["circle_count"]):
-            raise ProblemError(f"circle_count: expected integers, got {list(d['circle_count'])}")
+            raise InputError(f"circle_count: expected integers, got {list(d['circle_count'])}")
         if "circle_count" in d:
             d["circle_count"] = tuple(int(v) for v in d["circle_count"])
         if d.get("start") is not None:
@@ -104,11 +102,11 @@ class TaskDistribution:
                 d["tool_speed_limit"], "tool_speed_limit", positive=True
             )
         if "name" in d and not isinstance(d["name"], str):
-            raise ProblemError(f"name: expected a string, got {d['name']!r}")
+            raise InputError(f"name: expected a string, got {d['name']!r}")
         try:
             return cls(**d)
         except TypeError as err:
-            raise ProblemError(f"distribution: {err}") from None
+            raise InputError(f"distribution: {err}") from None
 
     def sample(self, seed: int, index: int) -> Problem:
         """Draw task ``index`` of ``seed``."""
@@ -134,9 +132,7 @@ class TaskDistribution:
             if pose_ok(goal) and np.max(np.abs(goal - start)) >= self.min_move:
                 break
         else:
-            raise ProblemError(
-                f"distribution {self.name}: no valid start/goal in {POSE_TRIES} draws"
-            )
+            raise InputError(f"distribution {self.name}: no valid start/goal in {POSE_TRIES} draws")
 
         circles = []
         count = int(rng.integers(self.circle_count[0], self.circle_count[1] + 1))
@@ -188,7 +184,7 @@ def get_distribution(name_or_path: str | Path) -> TaskDistribution:
         return BUILTIN[key]()
     path = Path(key)
     if not path.exists():
-        raise ProblemError(
+        raise InputError(
             f"distribution: {key!r} is neither a built-in ({sorted(BUILTIN)}) nor a file"
         )
     text = path.read_text()
@@ -200,7 +196,7 @@ def get_distribution(name_or_path: str | Path) -> TaskDistribution:
         else:
             data = json.loads(text)
     except Exception as err:  # noqa: BLE001 - any parse error is bad input
-        raise ProblemError(f"distribution file {path}: cannot parse ({err})") from None
+        raise InputError(f"distribution file {path}: cannot parse ({err})") from None
     if isinstance(data, dict):
         data.setdefault("name", path.stem)
     return TaskDistribution.from_dict(data)

@@ -63,7 +63,7 @@ class JobConfig:
         shard_size: int = 64,
     ) -> JobConfig:
         """A config with the OCP settings resolved from the current ``OCPConfig`` defaults."""
-        from armtraj.ocp import OCPConfig
+        from armtraj.ocp.structure import OCPConfig
 
         ocp = asdict(OCPConfig(max_cpu_time=float(time_limit)))
         return cls(
@@ -108,7 +108,7 @@ class TaskSolver:
 
     def __init__(self, job: JobConfig):
         from armtraj.datagen.distributions import TaskDistribution
-        from armtraj.ocp import OCPConfig
+        from armtraj.ocp.structure import OCPConfig
 
         self.job = job
         self.distribution = TaskDistribution.from_dict(job.distribution)
@@ -118,15 +118,15 @@ class TaskSolver:
 
     def record(self, index: int) -> dict[str, Any]:
         """The record of task ``index``; never raises for a solver or task failure."""
-        from armtraj.exact import solve
-        from armtraj.problem import ProblemError
-        from armtraj.verify import verify
+        from armtraj.check.verifier import verify
+        from armtraj.ocp.exact import solve
+        from armtraj.problem import InputError
 
         inject_fault(index)
         began = time.perf_counter()
         try:
             problem = self.distribution.sample(self.job.seed, index)
-        except ProblemError as err:
+        except InputError as err:
             return failed_record(self.job, index, f"task draw: {err}", time.perf_counter() - began)
         traj = solve(problem, starts=self.job.starts, config=self.ocp_config)
         report = verify(problem, traj)
@@ -154,11 +154,11 @@ class TaskSolver:
 def failed_record(job: JobConfig, index: int, message: str, wall_time_s: float) -> dict[str, Any]:
     """A ``failed`` record for a task that produced no result (time limit, dead worker)."""
     from armtraj.datagen.distributions import TaskDistribution
-    from armtraj.problem import ProblemError
+    from armtraj.problem import InputError
 
     try:
         task = TaskDistribution.from_dict(job.distribution).sample(job.seed, index).to_dict()
-    except ProblemError:
+    except InputError:
         task = None
     return {
         "index": int(index),

@@ -19,9 +19,9 @@ import numpy as np
 from gymnasium import spaces
 
 from armtraj.arm import Arm, joint_positions_np
+from armtraj.check.tolerances import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL
 from armtraj.geometry import body_gaps, circle_gaps
-from armtraj.problem import Problem, ProblemError
-from armtraj.verify import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL
+from armtraj.problem import InputError, Problem
 
 #: ``torque``: a * torque_limit; ``acceleration``: computed torque for qdd = a * v_limit / dt.
 ACTION_MODES = ("torque", "acceleration")
@@ -291,13 +291,13 @@ class ArmReachEnv(gym.Env):
         elif isinstance(problem, dict):
             problem = Problem.from_dict(problem)
         elif not isinstance(problem, Problem):
-            raise ProblemError(
+            raise InputError(
                 f"options['problem']: expected a Problem or its dict, got {type(problem).__name__}"
             )
         if problem.arm.n != self.n:
-            raise ProblemError(f"problem.arm: this env has {self.n} joints, got {problem.arm.n}")
+            raise InputError(f"problem.arm: this env has {self.n} joints, got {problem.arm.n}")
         if len(problem.circles) > self.max_circles:
-            raise ProblemError(
+            raise InputError(
                 f"problem.circles: {len(problem.circles)} circles, this env has "
                 f"max_circles={self.max_circles}"
             )

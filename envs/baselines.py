@@ -18,7 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from armtraj.problem import Problem, ProblemError
+from armtraj.problem import InputError, Problem
 from armtraj.trajectory import Trajectory
 
 ALGOS = ("sac", "td3", "ppo")
@@ -39,19 +39,19 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.dt) and self.dt > 0):
-            raise ProblemError(f"env.dt: must be positive, got {self.dt}")
+            raise InputError(f"env.dt: must be positive, got {self.dt}")
         from armtraj.envs.arm_reach import ACTION_MODES
 
         if self.action_mode not in ACTION_MODES:
-            raise ProblemError(f"env.action_mode: expected one of {ACTION_MODES}")
+            raise InputError(f"env.action_mode: expected one of {ACTION_MODES}")
         if self.substeps < 1 or self.max_circles < 0 or self.max_episode_steps < 1:
-            raise ProblemError("env: substeps >= 1, max_circles >= 0, max_episode_steps >= 1")
+            raise InputError("env: substeps >= 1, max_circles >= 0, max_episode_steps >= 1")
         from armtraj.envs.arm_reach import RewardConfig
 
         try:
             RewardConfig(**self.reward)
         except (TypeError, ValueError) as err:
-            raise ProblemError(f"env.reward: {err}") from None
+            raise InputError(f"env.reward: {err}") from None
 
     def make_kwargs(self, distribution: str) -> dict[str, Any]:
         """Keyword arguments for ``gymnasium.make``."""
@@ -82,9 +82,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         for name in ("n_envs", "eval_freq", "eval_episodes", "checkpoint_freq", "torch_threads"):
             if getattr(self, name) < 1:
-                raise ProblemError(f"train.{name}: must be at least 1, got {getattr(self, name)}")
+                raise InputError(f"train.{name}: must be at least 1, got {getattr(self, name)}")
         if self.max_minutes is not None and not self.max_minutes > 0:
-            raise ProblemError(f"train.max_minutes: must be positive, got {self.max_minutes}")
+            raise InputError(f"train.max_minutes: must be positive, got {self.max_minutes}")
 
 
 # ----------------------------------------------------------------------- configuration
@@ -121,20 +121,20 @@ def resolve_config(
         try:
             data = yaml.safe_load(path.read_text())
         except OSError as err:
-            raise ProblemError(f"config file {path}: {err.strerror}") from None
+            raise InputError(f"config file {path}: {err.strerror}") from None
         except yaml.YAMLError as err:
-            raise ProblemError(f"config file {path}: invalid YAML ({err})") from None
+            raise InputError(f"config file {path}: invalid YAML ({err})") from None
         if not isinstance(data, dict):
-            raise ProblemError(f"config file {path}: expected a mapping")
+            raise InputError(f"config file {path}: expected a mapping")
         unknown = set(data) - set(cfg)
         if unknown:
-            raise ProblemError(f"config file {path}: unknown sections {sorted(unknown)}")
+            raise InputError(f"config file {path}: unknown sections {sorted(unknown)}")
         cfg = _merge(cfg, data)
     for item in overrides:
         key, sep, value = item.partition("=")
         parts = key.split(".")
         if not sep or len(parts) < 2 or parts[0] not in cfg:
-            raise ProblemError(f"--set {item!r}: expected SECTION.KEY=VALUE, sections {list(cfg)}")
+            raise InputError(f"--set {item!r}: expected SECTION.KEY=VALUE, sections {list(cfg)}")
         node = cfg
         for part in parts[:-1]:
             node = node.setdefault(part, {})
@@ -239,9 +239,9 @@ def train(
     from armtraj.envs import ENV_ID
 
     if algo not in ALGOS:
-        raise ProblemError(f"algo: expected one of {ALGOS}, got {algo!r}")
+        raise InputError(f"algo: expected one of {ALGOS}, got {algo!r}")
     if steps < 1:
-        raise ProblemError(f"steps: must be at least 1, got {steps}")
+        raise InputError(f"steps: must be at least 1, got {steps}")
     cfg = copy.deepcopy(config) if config is not None else resolve_config()
     env_cfg, train_cfg = EnvConfig(**cfg["env"]), TrainConfig(**cfg["train"])
     dist = get_distribution(distribution)  # fails early on a bad name
@@ -353,15 +353,15 @@ def load_policy(path: str | Path) -> Policy:
         run = run.parent
     cfg_path = run / CONFIG_FILE
     if not cfg_path.exists():
-        raise ProblemError(f"model {path}: no {CONFIG_FILE} in {run} (not an `rl train` run)")
+        raise InputError(f"model {path}: no {CONFIG_FILE} in {run} (not an `rl train` run)")
     cfg = yaml.safe_load(cfg_path.read_text())
     if path.is_dir():
         path = run / BEST_MODEL if (run / BEST_MODEL).exists() else run / FINAL_MODEL
     if not path.exists():
-        raise ProblemError(f"model {path}: file not found")
+        raise InputError(f"model {path}: file not found")
     algo = cfg.get("algo")
     if algo not in ALGOS:
-        raise ProblemError(f"{cfg_path}: algo must be one of {ALGOS}, got {algo!r}")
+        raise InputError(f"{cfg_path}: algo must be one of {ALGOS}, got {algo!r}")
     model = _algo_class(algo).load(path, device="cpu")
     return Policy(model=model, env=EnvConfig(**cfg["env"]), source=str(path))
 

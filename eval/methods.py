@@ -44,13 +44,13 @@ class MethodOptions:
 
 
 def _exact(options: MethodOptions) -> Runner:
-    from armtraj.exact import solve
+    from armtraj.ocp.exact import solve
 
     return lambda problem: solve(problem, starts=1)
 
 
 def _exact_multistart(options: MethodOptions) -> Runner:
-    from armtraj.exact import solve
+    from armtraj.ocp.exact import solve
 
     starts = options.starts
     return lambda problem: solve(problem, starts=starts)
@@ -58,7 +58,7 @@ def _exact_multistart(options: MethodOptions) -> Runner:
 
 def _planner(mode: str) -> Factory:
     def make(options: MethodOptions) -> Runner:
-        from armtraj.planner import PlannerConfig, load_planner
+        from armtraj.planner.pipeline import PlannerConfig, load_planner
 
         # `raw` is the network alone: with the exact fallback it would only time the exact
         # solver, since a raw prediction does not meet the dynamics to the verifier's
@@ -89,9 +89,9 @@ BUILTIN: dict[str, Factory] = {
 
 #: Modules a built-in method needs, checked before anything runs (clear error, no traceback).
 _REQUIRES = {
-    "raw": "armtraj.planner",
-    "project": "armtraj.planner",
-    "refine": "armtraj.planner",
+    "raw": "armtraj.planner.pipeline",
+    "project": "armtraj.planner.pipeline",
+    "refine": "armtraj.planner.pipeline",
     "rl": "armtraj.envs.baselines",
 }
 

@@ -27,7 +27,7 @@ from armtraj.eval.results import (
     trajectory_path,
     with_gaps,
 )
-from armtraj.problem import Problem, ProblemError
+from armtraj.problem import InputError, Problem
 
 EVAL_FILE = "eval.json"
 #: The paper's four cases (Table 2), run as tasks of their own group when their files exist.
@@ -98,19 +98,19 @@ def paper_tasks() -> list[Task]:
 def _load(path: Path) -> Problem:
     try:
         return Problem.load(path)
-    except ProblemError as err:
+    except InputError as err:
         msg = str(err)
-        raise ProblemError(msg if str(path) in msg else f"{path}: {msg}") from None
+        raise InputError(msg if str(path) in msg else f"{path}: {msg}") from None
 
 
 def build_tasks(config: EvalConfig) -> list[Task]:
     if config.problems_dir is not None:
         folder = Path(config.problems_dir)
         if not folder.is_dir():
-            raise ProblemError(f"--problems: {folder} is not a folder")
+            raise InputError(f"--problems: {folder} is not a folder")
         files = sorted(folder.glob("*.json"))
         if not files:
-            raise ProblemError(f"--problems: no *.json problem files in {folder}")
+            raise InputError(f"--problems: no *.json problem files in {folder}")
         tasks = [Task(p.stem, "main", _load(p)) for p in files]
     else:
         from armtraj.datagen.distributions import get_distribution
@@ -133,7 +133,7 @@ def store_problems(out: Path, tasks: list[Task]) -> None:
         data = t.problem.to_dict()
         if path.exists():
             if json.loads(path.read_text()) != json.loads(json.dumps(data)):
-                raise ProblemError(
+                raise InputError(
                     f"{path}: task {t.task} already holds a different problem; "
                     "use a fresh --out folder for a different task set"
                 )
@@ -198,8 +198,8 @@ def _run_method(out: Path, spec: MethodSpec, options: MethodOptions, tasks: list
 
 
 def _record_death(out: Path, spec: MethodSpec, task: Task, code: int, phase: str) -> None:
+    from armtraj.check.verifier import verify
     from armtraj.trajectory import Trajectory
-    from armtraj.verify import verify
 
     how = f"signal {-code}" if code < 0 else f"exit code {code}"
     error = f"worker process died ({how}) in its {phase}"

@@ -39,6 +39,7 @@ def _error_text(err: BaseException) -> str:
 
 
 def run_job(job: dict) -> int:
+    from armtraj.check.verifier import verify
     from armtraj.eval.methods import MethodOptions, MethodSpec
     from armtraj.eval.results import (
         RUNS,
@@ -50,7 +51,6 @@ def run_job(job: dict) -> int:
     )
     from armtraj.problem import Problem
     from armtraj.trajectory import Trajectory
-    from armtraj.verify import verify
 
     out = Path(job["out"])
     spec = MethodSpec(**job["method"])

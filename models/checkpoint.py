@@ -52,17 +52,17 @@ def save_model(
 
 def load_model(directory: str | Path) -> LoadedModel:
     """Rebuild a model from a run folder or checkpoint folder (one holding model.json)."""
-    from armtraj.problem import ProblemError
+    from armtraj.problem import InputError
 
     directory = Path(directory)
     if (directory / "checkpoint" / META).exists():
         directory = directory / "checkpoint"
     meta_path, weights_path = directory / META, directory / WEIGHTS
     if not meta_path.exists() or not weights_path.exists():
-        raise ProblemError(f"model {directory}: no {META} and {WEIGHTS} there")
+        raise InputError(f"model {directory}: no {META} and {WEIGHTS} there")
     meta = json.loads(meta_path.read_text())
     if meta.get("format") != FORMAT:
-        raise ProblemError(f"model {directory}: format {meta.get('format')!r}, expected {FORMAT!r}")
+        raise InputError(f"model {directory}: format {meta.get('format')!r}, expected {FORMAT!r}")
     net = TrajectoryNet(NetConfig(**meta["net"]))
     net.load_state_dict(load_file(weights_path))
     net.eval()

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import BSpline
 
-from armtraj.ocp import Guess
+from armtraj.trajectory import Guess
 
 
 @dataclass(frozen=True)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from armtraj.certify import CertifyConfig, free_map, proves_disconnected
+from armtraj.check.certificate import CertifyConfig, free_map, proves_disconnected
+from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
-from armtraj.exact import solve
+from armtraj.ocp.exact import solve
 from armtraj.paper import load_case
 from armtraj.problem import Problem
-from armtraj.verify import verify
 
 
 def test_a_walled_off_goal_is_proved_unreachable(walled):

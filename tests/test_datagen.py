@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-CLI = [sys.executable, "-c", "import sys; from armtraj.cli import main; sys.exit(main())"]
+CLI = [sys.executable, "-m", "armtraj.cli"]
 N, SHARD = 4, 1
 
 
@@ -113,7 +113,7 @@ def test_reference_records_and_reading(reference):
     assert int(item["index"]) == int(solved["index"][0])
     assert np.array_equal(item["tau"].numpy(), solved["tau"][0])
     # a stored record rebuilds its problem, and its trajectory passes the verifier again
-    from armtraj.verify import verify
+    from armtraj.check.verifier import verify
 
     problem, traj, rec = load_record(out, int(solved["index"][0]))
     assert rec["verify"]["feasible"] and verify(problem, traj).feasible

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 import armtraj.envs
+from armtraj.check.tolerances import GOAL_Q_TOL, GOAL_QD_TOL
+from armtraj.check.verifier import simulate, verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.envs.baselines import EnvConfig, Policy, rollout
-from armtraj.problem import Problem, ProblemError
-from armtraj.verify import GOAL_Q_TOL, GOAL_QD_TOL, simulate, verify
+from armtraj.problem import InputError, Problem
 
 ENV_ID = armtraj.envs.ENV_ID
 
@@ -21,7 +22,7 @@ ENV_ID = armtraj.envs.ENV_ID
 @pytest.fixture(scope="module")
 def exact_case():
     """One hera-reach task with a circle, solved exactly on the default uniform 50-interval grid."""
-    from armtraj.exact import solve
+    from armtraj.ocp.exact import solve
 
     problem = get_distribution("hera-reach").sample(seed=7, index=1)
     traj = solve(problem)
@@ -92,11 +93,11 @@ def test_bad_explicit_problem_names_the_field():
     problem = get_distribution("hera-reach").sample(seed=11, index=2).to_dict()
     env = gym.make(ENV_ID)
     crowded = dict(problem, circles=[[0.25, -0.1, 0.01]] * 4)
-    with pytest.raises(ProblemError, match="circles"):
+    with pytest.raises(InputError, match="circles"):
         env.reset(options={"problem": crowded})
-    with pytest.raises(ProblemError, match="goal"):
+    with pytest.raises(InputError, match="goal"):
         env.reset(options={"problem": dict(problem, goal=[1.0])})
-    with pytest.raises(ProblemError, match="problem"):
+    with pytest.raises(InputError, match="problem"):
         env.reset(options={"problem": 42})
 
 

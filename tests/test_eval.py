@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
-from armtraj.verify import verify
 
 #: Methods of the CI-sized evaluation (add planner modes here once they exist: one line).
 METHODS = "exact,exact-multistart,refine,raw"
@@ -56,7 +56,7 @@ CUSTOM_METHODS = textwrap.dedent(
 
 
 #: What the `armtraj` console script runs.
-ARMTRAJ = [sys.executable, "-c", "import sys; from armtraj.cli import main; sys.exit(main())"]
+ARMTRAJ = [sys.executable, "-m", "armtraj.cli"]
 
 
 def armtraj(*args: str, env: dict | None = None, cwd: Path | None = None):

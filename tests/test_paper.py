@@ -76,7 +76,7 @@ def test_reproduce_paper_targets(reproduced):
 )
 def test_obstacles_of_cases_2_to_4_are_active(reproduced, case):
     """Each circle of cases 2-4 lengthens the motion: t_f drops when it is removed."""
-    from armtraj.exact import solve
+    from armtraj.ocp.exact import solve
 
     out, _ = reproduced
     rows = {r["case"]: r for r in json.loads((out / "table.json").read_text())}
@@ -90,7 +90,7 @@ def test_obstacles_of_cases_2_to_4_are_active(reproduced, case):
 
 
 def test_case1_object_is_not_in_the_way(reproduced):
-    from armtraj.exact import solve
+    from armtraj.ocp.exact import solve
 
     out, _ = reproduced
     rows = {r["case"]: r for r in json.loads((out / "table.json").read_text())}

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import torch
 
+from armtraj.check.fastcheck import FastChecker
+from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
-from armtraj.fastcheck import FastChecker
 from armtraj.models.checkpoint import load_model, save_model
-from armtraj.planner import Planner, PlannerConfig, shipped_model_path
+from armtraj.planner.pipeline import Planner, PlannerConfig, shipped_model_path
 from armtraj.problem import Problem
 from armtraj.train.loop import TrainConfig, train
 from armtraj.trajectory import Trajectory
-from armtraj.verify import verify
 
 pytestmark = pytest.mark.timeout(900)
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from armtraj.arm import hera_arm, joint_positions_np
-from armtraj.problem import Problem, ProblemError
+from armtraj.problem import InputError, Problem
 from armtraj.trajectory import Trajectory
 
 EXAMPLE = {
@@ -226,30 +226,30 @@ BAD_PROBLEMS = {
 @pytest.mark.parametrize("name", sorted(BAD_PROBLEMS))
 def test_malformed_problem_is_refused_naming_the_field(name):
     d, field = BAD_PROBLEMS[name]
-    with pytest.raises(ProblemError) as err:
+    with pytest.raises(InputError) as err:
         Problem.from_dict(d)
     assert field in str(err.value), str(err.value)
 
 
 def test_problem_file_errors(tmp_path):
-    with pytest.raises(ProblemError, match="problem file .*missing.json"):
+    with pytest.raises(InputError, match="problem file .*missing.json"):
         Problem.load(tmp_path / "missing.json")
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
-    with pytest.raises(ProblemError, match="invalid JSON"):
+    with pytest.raises(InputError, match="invalid JSON"):
         Problem.load(bad)
     # Python's json reads a bare NaN; it is still refused, naming the field.
     nan = tmp_path / "nan.json"
     nan.write_text(json.dumps(EXAMPLE).replace('"goal": [1.475, 0.6]', '"goal": [NaN, 0.6]'))
-    with pytest.raises(ProblemError, match=r"goal\[0\]"):
+    with pytest.raises(InputError, match=r"goal\[0\]"):
         Problem.load(nan)
 
 
 def test_direct_construction_is_validated_too():
     p = Problem.from_dict(EXAMPLE)
-    with pytest.raises(ProblemError, match="goal"):
+    with pytest.raises(InputError, match="goal"):
         Problem(arm=p.arm, start=p.start, goal=(1.0,))
-    with pytest.raises(ProblemError, match=r"circles\[0\]"):
+    with pytest.raises(InputError, match=r"circles\[0\]"):
         Problem(arm=p.arm, start=p.start, goal=p.goal, circles=((0.3, 0.3, -0.01),))
 
 
@@ -274,7 +274,7 @@ BAD_TRAJECTORIES = {
 def test_malformed_trajectory_is_refused(message):
     d = _traj_dict()
     BAD_TRAJECTORIES[message](d)
-    with pytest.raises(ProblemError, match=message.split(":")[0]):
+    with pytest.raises(InputError, match=message.split(":")[0]):
         Trajectory.from_dict(d)
 
 

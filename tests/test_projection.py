@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from armtraj.exact import solve
-from armtraj.ocp import Guess, MinTimeOCP, OCPConfig, Structure
+from armtraj.check.verifier import verify
+from armtraj.ocp.exact import solve
+from armtraj.ocp.structure import OCPConfig, Structure
+from armtraj.ocp.transcription import MinTimeOCP
 from armtraj.paper import load_case
-from armtraj.projection import RIDGE, Projector, stretched
-from armtraj.trajectory import Trajectory
-from armtraj.verify import verify
+from armtraj.planner.projection import RIDGE, Projector, stretched
+from armtraj.trajectory import Guess, Trajectory
 
 
 @pytest.fixture(scope="module")

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from armtraj.arm import Arm
-from armtraj.exact import solve
 from armtraj.geometry import circle_gaps, circle_gaps_with_gradient
-from armtraj.ocp import Guess
+from armtraj.ocp.exact import solve
 from armtraj.paper import load_case
-from armtraj.path import ArcPath, PathConfig, clear_path, fit_path
+from armtraj.planner.path import ArcPath, PathConfig, clear_path, fit_path
+from armtraj.planner.retime import RetimeConfig, Retimer
 from armtraj.problem import Problem
-from armtraj.retime import RetimeConfig, Retimer
+from armtraj.trajectory import Guess
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import yaml
 
+from armtraj.check.verifier import verify
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
-from armtraj.verify import verify
 
 
 def _armtraj(*args: str, cwd: Path) -> subprocess.CompletedProcess:

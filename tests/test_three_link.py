@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from armtraj.exact import solve
+from armtraj.check.verifier import verify
+from armtraj.ocp.exact import solve
 from armtraj.problem import Problem
-from armtraj.verify import verify
 
 BASE = {
     "schema": "armtraj.problem/1",

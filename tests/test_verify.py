@@ -15,10 +15,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
 from armtraj.arm import hera_arm, joint_positions_np
-from armtraj.geometry import Body, body_gaps, circle_gaps
-from armtraj.problem import Problem
-from armtraj.trajectory import Trajectory
-from armtraj.verify import (
+from armtraj.check.verifier import (
     GOAL_Q_TOL,
     GOAL_QD_TOL,
     SPEED_RTOL,
@@ -27,6 +24,9 @@ from armtraj.verify import (
     simulate,
     verify,
 )
+from armtraj.geometry import Body, body_gaps, circle_gaps
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
 
 START = (2.356, 0.0)
 DURATION = 0.2  # s per interval: long, so the state bends a lot within one
@@ -285,7 +285,7 @@ def test_config_enforces_design_minimums():
 
 
 def test_solved_trajectory_passes():
-    from armtraj.exact import solve
+    from armtraj.ocp.exact import solve
 
     problem = Problem.from_dict(
         {

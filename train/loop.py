@@ -115,7 +115,7 @@ def train(
 
     from armtraj.datagen.dataset import load_arrays
     from armtraj.datagen.store import read_meta
-    from armtraj.ocp import OCPConfig
+    from armtraj.ocp.structure import OCPConfig
     from armtraj.problem import parse_arm
 
     run = Path(run)

@@ -16,7 +16,7 @@ from scipy.interpolate import BSpline
 
 from armtraj.arm import Arm
 from armtraj.geometry import circle_gaps_with_gradient
-from armtraj.ocp import Guess
+from armtraj.trajectory import Guess
 
 
 @dataclass(frozen=True)

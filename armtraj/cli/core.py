@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from armtraj.cli import EXIT_INFEASIBLE, EXIT_OK, UsageError
+from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
+from armtraj.errors import InputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,12 +35,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _solve(args: argparse.Namespace) -> int:
-    from armtraj.exact import solve
+    from armtraj.check.verifier import verify
+    from armtraj.ocp.exact import solve
     from armtraj.problem import Problem
-    from armtraj.verify import verify
 
     if args.starts < 1:
-        raise UsageError(f"--starts: must be at least 1, got {args.starts}")
+        raise InputError(f"--starts: must be at least 1, got {args.starts}")
     problem = Problem.load(args.problem)
     traj = solve(problem, starts=args.starts)
     report = verify(problem, traj)
@@ -62,9 +63,9 @@ def _solve(args: argparse.Namespace) -> int:
 
 
 def _verify(args: argparse.Namespace) -> int:
+    from armtraj.check.verifier import verify
     from armtraj.problem import Problem
     from armtraj.trajectory import Trajectory
-    from armtraj.verify import verify
 
     report = verify(Problem.load(args.problem), Trajectory.load(args.trajectory))
     print(json.dumps(report.to_dict(), indent=2))

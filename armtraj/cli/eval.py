@@ -6,7 +6,8 @@ import argparse
 import shlex
 import sys
 
-from armtraj.cli import EXIT_INFEASIBLE, EXIT_OK, UsageError
+from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
+from armtraj.errors import InputError
 
 _EPILOG = """\
 examples:
@@ -70,27 +71,27 @@ def _eval(args: argparse.Namespace) -> int:
         from armtraj.eval.report import summary_markdown, write_report
 
         if not (out / "results.jsonl").exists():
-            raise UsageError(f"--report-only: {out} holds no results.jsonl")
+            raise InputError(f"--report-only: {out} holds no results.jsonl")
         print(summary_markdown(write_report(out)))
         return EXIT_OK
 
     if args.problems is None and args.distribution is None:
-        raise UsageError("give --problems DIR or --distribution D --n N --seed S")
+        raise InputError("give --problems DIR or --distribution D --n N --seed S")
     if args.distribution is not None:
         if args.n is None or args.seed is None:
-            raise UsageError("--distribution needs --n N and --seed S (seeds are always explicit)")
+            raise InputError("--distribution needs --n N and --seed S (seeds are always explicit)")
         if args.n < 1:
-            raise UsageError(f"--n: must be at least 1, got {args.n}")
+            raise InputError(f"--n: must be at least 1, got {args.n}")
         if args.seed < 0:
-            raise UsageError(f"--seed: must not be negative, got {args.seed}")
+            raise InputError(f"--seed: must not be negative, got {args.seed}")
     elif args.n is not None or args.seed is not None:
-        raise UsageError("--n and --seed go with --distribution, not --problems")
+        raise InputError("--n and --seed go with --distribution, not --problems")
     if args.starts < 1:
-        raise UsageError(f"--starts: must be at least 1, got {args.starts}")
+        raise InputError(f"--starts: must be at least 1, got {args.starts}")
     try:
         methods = parse_methods(args.methods)
     except ValueError as err:
-        raise UsageError(str(err)) from None
+        raise InputError(str(err)) from None
     if any(":" in m.target for m in methods) and os.getcwd() not in sys.path:
         sys.path.insert(0, os.getcwd())  # custom method modules resolve as under `python -m`
 
@@ -114,7 +115,7 @@ def _eval(args: argparse.Namespace) -> int:
         try:
             check_available(spec, config.options)
         except ValueError as err:
-            raise UsageError(str(err)) from None
+            raise InputError(str(err)) from None
     outcome = run_eval(config)
     print(summary_markdown(outcome["summary"]))
     print(f"report: {out / 'report.html'}", file=sys.stderr)

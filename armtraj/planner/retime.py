@@ -28,8 +28,8 @@ from scipy.interpolate import BSpline
 
 from armtraj.arm import Arm
 from armtraj.codegen import BufferedFunction, compiled
-from armtraj.ocp import Guess
-from armtraj.path import ArcPath
+from armtraj.planner.path import ArcPath
+from armtraj.trajectory import Guess
 
 
 @dataclass(frozen=True)

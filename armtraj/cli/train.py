@@ -8,7 +8,8 @@ import shlex
 import sys
 from pathlib import Path
 
-from armtraj.cli import EXIT_OK, UsageError
+from armtraj.cli.common import EXIT_OK
+from armtraj.errors import InputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,20 +28,20 @@ def _train(args: argparse.Namespace) -> int:
     if args.config:
         path = Path(args.config)
         if not path.exists():
-            raise UsageError(f"--config: {path} does not exist")
+            raise InputError(f"--config: {path} does not exist")
         import yaml
 
         base = yaml.safe_load(path.read_text()) or {}
         if not isinstance(base, dict):
-            raise UsageError(f"--config: {path} must hold a mapping")
+            raise InputError(f"--config: {path} must hold a mapping")
     if not Path(args.data, "zarr.json").exists():
-        raise UsageError(f"--data: {args.data} is not a dataset folder")
+        raise InputError(f"--data: {args.data} is not a dataset folder")
     base["data"] = args.data
     try:
         cfg = TrainConfig.from_overrides(base, args.overrides)
         command = "armtraj " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         final = train(cfg, args.out, command=command)
     except ValueError as err:
-        raise UsageError(str(err)) from None
+        raise InputError(str(err)) from None
     print(json.dumps(final))
     return EXIT_OK

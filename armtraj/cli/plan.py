@@ -6,7 +6,9 @@ import argparse
 import json
 from pathlib import Path
 
-from armtraj.cli import EXIT_INFEASIBLE, EXIT_OK, UsageError, write_json
+from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
+from armtraj.errors import InputError
+from armtraj.io import write_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,23 +31,23 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _planner(model: str | None):
-    from armtraj.planner import load_planner
+    from armtraj.planner.pipeline import load_planner
 
     if model is not None and not Path(model).exists():
-        raise UsageError(f"--model: {model} does not exist")
+        raise InputError(f"--model: {model} does not exist")
     return load_planner(model)
 
 
 def _plan(args: argparse.Namespace) -> int:
+    from armtraj.check.verifier import verify
     from armtraj.problem import Problem
-    from armtraj.verify import verify
 
     problem = Problem.load(args.problem)
     planner = _planner(args.model)
     try:
         traj = planner.plan(problem, mode=args.mode)
     except ValueError as err:  # a task the model cannot take (arm size, circle count)
-        raise UsageError(str(err)) from None
+        raise InputError(str(err)) from None
     report = verify(problem, traj)
     traj.extra["verify"] = report.to_dict()
     traj.save(args.out)
@@ -73,12 +75,12 @@ def _plan(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     import time
 
+    from armtraj.check.verifier import verify
     from armtraj.datagen.distributions import get_distribution
-    from armtraj.exact import solve
-    from armtraj.ocp import Structure
+    from armtraj.ocp.exact import solve
+    from armtraj.ocp.structure import Structure
     from armtraj.paper import PAPER_CASES, load_case
     from armtraj.plotting import plot_trajectory
-    from armtraj.verify import verify
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

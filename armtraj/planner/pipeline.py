@@ -34,15 +34,16 @@ from typing import Any
 
 import numpy as np
 
-from armtraj.certify import CertifyConfig, proves_disconnected
-from armtraj.fastcheck import FastChecker
-from armtraj.ocp import Guess, MinTimeOCP, OCPConfig, Structure
-from armtraj.path import PathConfig, clear_path, fit_path
+from armtraj.check.certificate import CertifyConfig, proves_disconnected
+from armtraj.check.fastcheck import FastChecker
+from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
+from armtraj.ocp.structure import OCPConfig, Structure
+from armtraj.ocp.transcription import MinTimeOCP
+from armtraj.planner.path import PathConfig, clear_path, fit_path
+from armtraj.planner.projection import Projector, stretched
+from armtraj.planner.retime import RetimeConfig, Retimer
 from armtraj.problem import Problem
-from armtraj.projection import Projector, stretched
-from armtraj.retime import RetimeConfig, Retimer
-from armtraj.seeds import SeedConfig, path_guess, seed_paths
-from armtraj.trajectory import Trajectory
+from armtraj.trajectory import Guess, Trajectory
 
 MODES = ("raw", "project", "refine")
 
@@ -248,7 +249,7 @@ class Planner:
             if _passed(report):
                 cand.extra["rescued"] = {"rejected": rejected, "stages": own}
                 return self._finished(cand, report, stages, iterations, True)
-        from armtraj.exact import solve
+        from armtraj.ocp.exact import solve
 
         t0 = time.perf_counter()
         exact = solve(problem, starts=self.config.fallback_starts, config=self.ocp_config)

@@ -16,8 +16,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from armtraj.geometry import circle_gaps, pose_clearance
-from armtraj.ocp import Guess
 from armtraj.problem import Problem
+from armtraj.trajectory import Guess
 
 
 @dataclass(frozen=True)

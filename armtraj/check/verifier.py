@@ -14,14 +14,10 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from armtraj.arm import tool_velocity_np
+from armtraj.check.tolerances import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL, TORQUE_RTOL
 from armtraj.geometry import body_gaps, circle_gaps
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
-
-TORQUE_RTOL = 1e-6
-SPEED_RTOL = 1e-3
-GOAL_Q_TOL = 1e-3
-GOAL_QD_TOL = 1e-2
 
 
 @dataclass(frozen=True)

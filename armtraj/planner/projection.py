@@ -19,8 +19,9 @@ import numpy as np
 from scipy.linalg import lapack
 
 from armtraj.codegen import BufferedFunction, compiled
-from armtraj.ocp import Guess, MinTimeOCP
+from armtraj.ocp.transcription import MinTimeOCP
 from armtraj.problem import Problem
+from armtraj.trajectory import Guess
 
 #: Residual (max abs) below which the projection has converged.
 CONVERGED = 1e-11

@@ -26,75 +26,19 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
 from functools import cached_property, lru_cache
 
 import casadi as ca
 import numpy as np
 
-from armtraj.arm import MOUNT_RADIUS, Arm
+from armtraj.arm import MOUNT_RADIUS
 from armtraj.geometry import Body
+from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.problem import Problem
-from armtraj.trajectory import Trajectory
+from armtraj.trajectory import Guess, Trajectory
 
 IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 IPOPT_INFEASIBLE = {"Infeasible_Problem_Detected"}
-
-
-@dataclass(frozen=True)
-class OCPConfig:
-    """Discretisation and solver settings of the exact OCP."""
-
-    N: int = 50  #: number of intervals (piecewise-constant torque)
-    substeps: int = (
-        3  #: collocation points (radau) or RK steps per interval; speeds bounded at each
-    )
-    integrator: str = "radau"  #: "radau" (Radau IIA collocation), "rk4" or "midpoint" (RK2)
-    body_points: int = 5  #: sample points per link for the body profile
-    speed_backoff: float = 2e-4  #: relative margin on speed limits inside the OCP
-    torque_weight: float = 1e-4  #: weight (s) of mean squared scaled torque: picks a smooth optimum
-    max_iter: int = 1000  #: IPOPT iteration cap
-    tol: float = 1e-8  #: IPOPT convergence tolerance
-    max_cpu_time: float = 60.0  #: per-solve time limit (s); past it the solve is `failed`
-    t_max: float = 10.0  #: upper bound on t_f (s)
-
-    def __post_init__(self) -> None:
-        if self.N < 2 or self.substeps < 1 or self.body_points < 2:
-            raise ValueError("OCPConfig: N >= 2, substeps >= 1 and body_points >= 2 required")
-        if not 0 <= self.speed_backoff < 0.1:
-            raise ValueError("OCPConfig.speed_backoff: must be in [0, 0.1)")
-        if self.integrator not in ("rk4", "midpoint", "radau"):
-            raise ValueError(
-                f"OCPConfig.integrator: rk4, midpoint or radau, not {self.integrator!r}"
-            )
-
-
-@dataclass(frozen=True)
-class Structure:
-    """What fixes the shape of the NLP; tasks that share it share one built solver."""
-
-    arm: Arm
-    n_circles: int
-    body: Body | None
-    tool_limit: bool
-
-    @classmethod
-    def of(cls, problem: Problem) -> Structure:
-        arm = replace(problem.arm, joint_limits=None)  # joint limits are bounds, not structure
-        return cls(arm, len(problem.circles), problem.body, problem.tool_speed_limit is not None)
-
-
-@dataclass
-class Guess:
-    """An initial guess on the OCP grid (knots) and, optionally, IPOPT multipliers."""
-
-    t_f: float
-    q: np.ndarray  #: (N+1) x n
-    qd: np.ndarray  #: (N+1) x n
-    tau: np.ndarray  #: N x n
-    lam_x: np.ndarray | None = None
-    lam_g: np.ndarray | None = None
-    nodes: np.ndarray | None = None  #: (K+1) x 2n states at every collocation node, if known
 
 
 def _soft_body_height(body: Body, x):

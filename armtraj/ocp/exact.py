@@ -6,20 +6,13 @@ import time
 
 import numpy as np
 
+from armtraj.check.verifier import verify
 from armtraj.geometry import pose_clearance
-from armtraj.ocp import (
-    Guess,
-    MinTimeOCP,
-    OCPConfig,
-    Structure,
-    is_finite_traj,
-    ocp_for,
-    strip_private,
-)
+from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
+from armtraj.ocp.structure import OCPConfig, Structure
+from armtraj.ocp.transcription import MinTimeOCP, is_finite_traj, ocp_for, strip_private
 from armtraj.problem import Problem
-from armtraj.seeds import SeedConfig, path_guess, seed_paths
-from armtraj.trajectory import Trajectory
-from armtraj.verify import verify
+from armtraj.trajectory import Guess, Trajectory
 
 #: Re-solves with a tighter speed back-off when the verifier sees a bulge between knots.
 BACKOFF_RETRIES = 2

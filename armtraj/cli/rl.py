@@ -8,7 +8,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from armtraj.cli import EXIT_INFEASIBLE, EXIT_OK, UsageError
+from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
+from armtraj.errors import InputError
+from armtraj.io import write_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -50,7 +52,7 @@ def _train(args: argparse.Namespace) -> int:
     from armtraj.envs.baselines import resolve_config, train
 
     if args.steps < 1:
-        raise UsageError(f"--steps: must be at least 1, got {args.steps}")
+        raise InputError(f"--steps: must be at least 1, got {args.steps}")
     get_distribution(args.distribution)  # bad names fail before the heavy imports
     config = resolve_config(args.config, args.set)
     command = shlex.join(["armtraj", *sys.argv[1:]])
@@ -76,10 +78,10 @@ def _load_tasks(spec: str, n: int, seed: int) -> list[tuple[str, object]]:
     if path.is_dir():
         files = sorted(path.glob("*.json"))
         if not files:
-            raise UsageError(f"--problems: no *.json problem files in {path}")
+            raise InputError(f"--problems: no *.json problem files in {path}")
         return [(f.stem, Problem.load(f)) for f in files]
     if n < 1:
-        raise UsageError(f"--n: must be at least 1, got {n}")
+        raise InputError(f"--n: must be at least 1, got {n}")
     dist = get_distribution(spec)
     return [(f"task_{i:04d}", dist.sample(seed, i)) for i in range(n)]
 
@@ -88,9 +90,8 @@ def _eval(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from armtraj.cli import write_json
+    from armtraj.check.verifier import verify
     from armtraj.envs.baselines import load_policy, rollout
-    from armtraj.verify import verify
 
     policy = load_policy(args.model)
     tasks = _load_tasks(args.problems, args.n, args.seed)

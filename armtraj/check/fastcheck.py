@@ -19,11 +19,11 @@ import casadi as ca
 import numpy as np
 
 from armtraj.arm import MOUNT_RADIUS, Arm, joint_positions_np, tool_velocity_np
+from armtraj.check.tolerances import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL, TORQUE_RTOL
 from armtraj.codegen import BufferedFunction, compiled
 from armtraj.geometry import body_gaps, circle_gaps
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
-from armtraj.verify import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL, TORQUE_RTOL
 
 
 @dataclass(frozen=True)

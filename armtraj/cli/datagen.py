@@ -6,7 +6,8 @@ import argparse
 import json
 import sys
 
-from armtraj.cli import EXIT_INFEASIBLE, EXIT_OK, UsageError
+from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
+from armtraj.errors import InputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -68,11 +69,11 @@ def _datagen(args: argparse.Namespace) -> int:
         )
         options = RunOptions(args.workers, args.backend, args.address, args.progress)
     except ValueError as err:
-        raise UsageError(str(err)) from None
+        raise InputError(str(err)) from None
     try:
         result = run_job(args.out, job, options)
     except StoreError as err:
-        raise UsageError(str(err)) from None
+        raise InputError(str(err)) from None
     print(json.dumps(_short(result)))
     return EXIT_OK if result["complete"] else EXIT_INFEASIBLE
 
@@ -122,7 +123,7 @@ def _open_summary(path: str) -> dict:
     try:
         return summary(path)
     except StoreError as err:
-        raise UsageError(str(err)) from None
+        raise InputError(str(err)) from None
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -158,7 +159,7 @@ def _check(args: argparse.Namespace) -> int:
     try:
         report = check_store(args.dir)
     except StoreError as err:
-        raise UsageError(str(err)) from None
+        raise InputError(str(err)) from None
     for name, what in _grouped(report["problems"]):
         print(f"{args.dir}: shard {name}: {what}")
     for name in report["stale"]:
@@ -181,6 +182,6 @@ def _plot(args: argparse.Namespace) -> int:
     try:
         plot_dataset(args.dir, args.out, examples=args.examples)
     except StoreError as err:
-        raise UsageError(str(err)) from None
+        raise InputError(str(err)) from None
     print(args.out)
     return EXIT_OK
