@@ -7,11 +7,14 @@ objects were; the scenario files in ``armtraj/scenarios/`` hold positions recons
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from armtraj.check.feasible import is_feasible, verified
+from armtraj.io import write_json
+from armtraj.ocp.exact import solve
+from armtraj.plotting import plot_trajectory
 from armtraj.problem import Problem
 
 
@@ -55,18 +58,12 @@ def reproduce_paper(out_dir: str | Path, starts: int = 4) -> list[dict]:
     solve_time_s, feasible), ``table.md``, ``case<k>.problem.json``, ``case<k>.json`` and
     ``case<k>.png`` into ``out_dir``; returns the rows.
     """
-    from armtraj.check.verifier import verify
-    from armtraj.ocp.exact import solve
-    from armtraj.plotting import plot_trajectory
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for case, ref in sorted(PAPER_CASES.items()):
         problem = load_case(case)
-        traj = solve(problem, starts=starts)
-        report = verify(problem, traj)
-        traj.extra["verify"] = report.to_dict()
+        traj, report = verified(problem, solve(problem, starts=starts))
         problem.save(out / f"case{case}.problem.json")
         traj.save(out / f"case{case}.json")
         plot_trajectory(problem, traj, out / f"case{case}.png", title=f"Case {case}")
@@ -78,12 +75,12 @@ def reproduce_paper(out_dir: str | Path, starts: int = 4) -> list[dict]:
                 "t_f": t_f,
                 "paper_solve_time_s": ref.paper_solve_time_s,
                 "solve_time_s": round(traj.solve_time_s, 4),
-                "feasible": bool(report.feasible),
+                "feasible": is_feasible(report, traj),
                 "circles": len(problem.circles),
                 "status": traj.status,
             }
         )
-    (out / "table.json").write_text(json.dumps(rows, indent=2) + "\n")
+    write_json(out / "table.json", rows)
     (out / "table.md").write_text(_markdown(rows, starts))
     return rows
 

@@ -1,28 +1,44 @@
-"""Trajectories: the `armtraj.trajectory/1` JSON format."""
+"""Trajectories: the `armtraj.trajectory/1` JSON format, and guesses on the OCP grid."""
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from armtraj.problem import InputError, read_json
+from armtraj.errors import InputError
+from armtraj.io import jsonable, read_json, write_json
+
+if TYPE_CHECKING:
+    from armtraj.planner.result import PlanRecord
 
 SCHEMA = "armtraj.trajectory/1"
 STATUSES = ("ok", "infeasible", "failed")
-_CORE_KEYS = {"schema", "t", "q", "qd", "tau", "status", "method", "solve_time_s", "iterations"}
+#: The keys a trajectory file must have; everything else is metadata.
+REQUIRED_KEYS = ("t", "q", "qd", "tau")
+_CORE_KEYS = {"schema", *REQUIRED_KEYS, "status", "method", "solve_time_s", "iterations", "message"}
 
 
-@dataclass
+def _frozen_array(value: Any, rows: int, n: int) -> np.ndarray:
+    arr = np.array(value, float).reshape(rows, n)
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True)
 class Trajectory:
     """Knot times t (N+1), states q, qd (N+1 x n), piecewise-constant torques tau (N x n).
 
-    ``tau[k]`` acts on ``[t[k], t[k+1])``. ``extra`` holds any further keys (message,
-    per-stage timings, verifier report, ...), written beside the core keys.
+    ``tau[k]`` acts on ``[t[k], t[k+1])``. Immutable once made: the arrays are read-only and
+    changes make a new trajectory (``dataclasses.replace``, `with_extra`). ``message`` says
+    why a status was given; ``extra`` holds further metadata (the verifier's report, a loaded
+    file's unknown keys, ...), written beside the core keys; ``plan`` is the planner's record
+    of how it found this trajectory (`armtraj.planner.result.PlanRecord`), None otherwise.
     """
 
     t: np.ndarray
@@ -33,36 +49,43 @@ class Trajectory:
     method: str = "exact"
     solve_time_s: float = 0.0
     iterations: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
+    message: str = ""
+    extra: Mapping[str, Any] = field(default_factory=dict)
+    plan: PlanRecord | None = None
 
     def __post_init__(self) -> None:
-        self.t = np.asarray(self.t, float).reshape(-1)
+        t = np.array(self.t, float).reshape(-1)
+        t.flags.writeable = False
         n = np.asarray(self.q).shape[-1] if np.ndim(self.q) == 2 else 0
         rows = -1 if n else 0  # numpy cannot infer -1 rows of width 0 (a loaded failure)
-        self.q = np.asarray(self.q, float).reshape(rows, n)
-        self.qd = np.asarray(self.qd, float).reshape(rows, n)
-        self.tau = np.asarray(self.tau, float).reshape(rows, n)
+        set_ = object.__setattr__
+        set_(self, "t", t)
+        for name in ("q", "qd", "tau"):
+            set_(self, name, _frozen_array(getattr(self, name), rows, n))
+        set_(self, "extra", MappingProxyType(dict(self.extra)))
 
     @property
     def t_f(self) -> float:
+        """The final time (NaN for a trajectory with no samples)."""
         return float(self.t[-1]) if len(self.t) else math.nan
 
     @property
     def n_intervals(self) -> int:
+        """N, the number of constant-torque intervals."""
         return len(self.tau)
 
-    @property
-    def message(self) -> str:
-        return str(self.extra.get("message", ""))
+    def with_extra(self, **items: Any) -> Trajectory:
+        """A copy with ``items`` added to ``extra``."""
+        return replace(self, extra={**self.extra, **items})
 
     @classmethod
     def failure(cls, n: int, status: str, method: str, message: str, **kw: Any) -> Trajectory:
         """A trajectory with no samples that records why nothing usable was found."""
         empty = np.zeros((0, n))
-        extra = {"message": message, **kw.pop("extra", {})}
-        return cls(np.zeros(0), empty, empty, empty, status, method, extra=extra, **kw)
+        return cls(np.zeros(0), empty, empty, empty, status, method, message=message, **kw)
 
     def to_dict(self) -> dict:
+        """The `armtraj.trajectory/1` JSON object."""
         d = {
             "schema": SCHEMA,
             "t": self.t.tolist(),
@@ -74,25 +97,32 @@ class Trajectory:
             "solve_time_s": float(self.solve_time_s),
             "iterations": int(self.iterations),
         }
-        d.update(_jsonable(self.extra))
+        if self.message:
+            d["message"] = self.message
+        d.update(jsonable(dict(self.extra)))
+        if self.plan is not None:
+            d.update(self.plan.to_dict())
         return d
 
     @classmethod
     def from_dict(cls, d: Any) -> Trajectory:
+        """Parse a trajectory object: only ``t``, ``q``, ``qd``, ``tau`` are required (a file
+        from another tool verifies); ``status`` defaults to ``ok``, ``method`` to ``unknown``."""
         if not isinstance(d, dict):
             raise InputError(f"trajectory: expected a JSON object, got {type(d).__name__}")
-        if d.get("schema") != SCHEMA:
+        if "schema" in d and d["schema"] != SCHEMA:
             raise InputError(f"schema: expected {SCHEMA!r}, got {d.get('schema')!r}")
-        for key in ("t", "q", "qd", "tau", "status", "method"):
-            if key not in d:
-                raise InputError(f"{key}: missing")
+        missing = [k for k in REQUIRED_KEYS if k not in d]
+        if missing:
+            raise InputError(f"trajectory: missing {', '.join(missing)}")
         try:
             t = np.asarray(d["t"], float).reshape(-1)
             q, qd, tau = (np.asarray(d[k], float) for k in ("q", "qd", "tau"))
         except (TypeError, ValueError) as err:
             raise InputError(f"trajectory arrays: not numeric ({err})") from None
-        if d["status"] not in STATUSES:
-            raise InputError(f"status: expected one of {STATUSES}, got {d['status']!r}")
+        status = d.get("status", "ok")
+        if status not in STATUSES:
+            raise InputError(f"status: expected one of {STATUSES}, got {status!r}")
         if len(t):
             for name, arr in (("q", q), ("qd", qd), ("tau", tau)):
                 if arr.ndim != 2:
@@ -106,42 +136,33 @@ class Trajectory:
                 )
             if not np.all(np.isfinite(t)) or t[0] != 0 or np.any(np.diff(t) <= 0):
                 raise InputError("t: must increase strictly from 0")
-        extra = {k: v for k, v in d.items() if k not in _CORE_KEYS}
         n = q.shape[1] if q.ndim == 2 else 0
+        try:
+            solve_time_s = float(d.get("solve_time_s", 0.0))
+            iterations = int(d.get("iterations", 0))
+        except (TypeError, ValueError) as err:
+            raise InputError(f"solve_time_s / iterations: not a number ({err})") from None
         return cls(
             t=t,
             q=q.reshape(-1, n) if n else np.zeros((0, 0)),
             qd=qd.reshape(-1, n) if n else np.zeros((0, 0)),
             tau=tau.reshape(-1, n) if n else np.zeros((0, 0)),
-            status=d["status"],
-            method=str(d["method"]),
-            solve_time_s=float(d.get("solve_time_s", 0.0)),
-            iterations=int(d.get("iterations", 0)),
-            extra=extra,
+            status=status,
+            method=str(d.get("method", "unknown")),
+            solve_time_s=solve_time_s,
+            iterations=iterations,
+            message=str(d.get("message", "")),
+            extra={k: v for k, v in d.items() if k not in _CORE_KEYS},
         )
 
     @classmethod
     def load(cls, path: str | Path) -> Trajectory:
+        """Read a trajectory file (an `InputError` names what is missing or malformed)."""
         return cls.from_dict(read_json(path, "trajectory"))
 
     def save(self, path: str | Path) -> None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict()) + "\n")
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None if math.isnan(value) else (1e308 if value > 0 else -1e308)
-    return value
+        """Write the trajectory file (its folder is created)."""
+        write_json(path, self.to_dict(), indent=None)
 
 
 @dataclass

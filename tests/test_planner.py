@@ -137,7 +137,7 @@ def test_each_mode_returns_a_checked_trajectory(run, mode):
     planner = Planner(run, PlannerConfig(fallback_starts=2))
     for problem in _tasks(31, 3):
         traj = planner.plan(problem, mode=mode)
-        assert set(traj.extra["stages"]) >= {"predict_s", "check_s"}
+        assert set(traj.plan.stages) >= {"predict_s", "check_s"}
         if traj.status == "ok":  # whatever produced it, the reference verifier agrees
             assert verify(problem, traj).feasible
             assert traj.method in (
@@ -145,8 +145,8 @@ def test_each_mode_returns_a_checked_trajectory(run, mode):
                 | {"fallback-exact", "projected", "refined"}
             )
         else:
-            assert traj.extra["fallback"]  # only the exact fallback may give up, honestly
-        assert traj.extra["fallback"] == (traj.method == "fallback-exact")
+            assert traj.plan.fallback  # only the exact fallback may give up, honestly
+        assert traj.plan.fallback == (traj.method == "fallback-exact")
 
 
 def test_nonsense_model_still_yields_a_verified_trajectory_or_an_honest_failure(run):
@@ -161,11 +161,11 @@ def test_nonsense_model_still_yields_a_verified_trajectory_or_an_honest_failure(
         traj = planner.plan(problem, mode="refine")
         if traj.status == "ok":
             assert verify(problem, traj).feasible
-            assert ("rescued" in traj.extra) == (traj.method != "fallback-exact")
+            assert (traj.plan.answered_by == "rescue") == (traj.method != "fallback-exact")
             assert rescue is not None or traj.method == "fallback-exact"
         else:
             assert traj.status in ("infeasible", "failed") and traj.message
-        assert traj.extra["fallback"] or verify(problem, traj).feasible or not traj.n_intervals
+        assert traj.plan.fallback or verify(problem, traj).feasible or not traj.n_intervals
 
 
 def test_plan_batch_equals_plan(run):
@@ -224,15 +224,17 @@ def test_shipped_model_plans_a_fresh_sample_feasibly():
             assert verify(problem, traj).feasible
         else:  # only when the exact solver also finds nothing, or nothing exists
             assert traj.status in ("infeasible", "failed")
-            assert traj.extra["fallback"] or traj.method == "certificate"
+            assert traj.plan.answered_by in ("fallback", "certificate")
 
 
 def test_a_provably_unreachable_goal_is_answered_without_the_exact_search(walled):
     traj = Planner(None).plan(Problem.from_dict(walled), "project")
     assert traj.status == "infeasible" and traj.method == "certificate"
     assert traj.message.startswith("proved")
-    assert not traj.extra["fallback"] and "fallback_s" not in traj.extra["stages"]
-    assert traj.extra["rejected"]["check"]["feasible"] is False
+    assert traj.plan.answered_by == "certificate" and "fallback_s" not in traj.plan.stages
+    assert traj.plan.rejected.check.feasible is False
+    saved = traj.to_dict()  # the file keeps the planner's keys
+    assert saved["fallback"] is False and saved["rejected"]["check"]["feasible"] is False
 
 
 def test_demo_plans_the_paper_cases_and_writes_its_outputs(tmp_path):

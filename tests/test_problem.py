@@ -112,7 +112,8 @@ def test_trajectory_round_trip(tmp_path):
         method="exact",
         solve_time_s=0.25,
         iterations=17,
-        extra={"message": "fine", "start_t_f": [0.3, None]},
+        message="fine",
+        extra={"start_t_f": [0.3, None]},
     )
     path = tmp_path / "traj.json"
     traj.save(path)
@@ -141,7 +142,7 @@ def test_trajectory_round_trip(tmp_path):
         0.25,
         17,
     )
-    assert back.extra == {"message": "fine", "start_t_f": [0.3, None]}
+    assert back.message == "fine" and dict(back.extra) == {"start_t_f": [0.3, None]}
     assert back.t_f == 0.3 and back.to_dict() == d
 
 

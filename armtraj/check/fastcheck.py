@@ -145,8 +145,8 @@ class FastChecker:
             body_gap = sampled_body_gap(arm, q, problem, cfg.body_samples)
             if body_gap < cfg.body_margin:
                 fails.append("body")
-        if arm.joint_limits is not None:
-            lo, hi = np.asarray(arm.joint_limits).T
+        if problem.arm.joint_limits is not None:  # the task's own, not the checker's arm's
+            lo, hi = np.asarray(problem.arm.joint_limits).T
             if np.min(np.minimum(q - lo, hi - q)) < 0:
                 fails.append("joint limits")
         gq = float(np.max(np.abs(q[-1] - np.asarray(problem.goal))))

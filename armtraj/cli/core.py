@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import json
 
-from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
+from armtraj.check.feasible import is_feasible, verified
+from armtraj.check.verifier import verify
+from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK, print_json
 from armtraj.errors import InputError
+from armtraj.ocp.exact import solve
+from armtraj.paper import reproduce_paper
+from armtraj.plotting import plot_trajectory
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,56 +41,39 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _solve(args: argparse.Namespace) -> int:
-    from armtraj.check.verifier import verify
-    from armtraj.ocp.exact import solve
-    from armtraj.problem import Problem
-
     if args.starts < 1:
         raise InputError(f"--starts: must be at least 1, got {args.starts}")
     problem = Problem.load(args.problem)
-    traj = solve(problem, starts=args.starts)
-    report = verify(problem, traj)
-    traj.extra["verify"] = report.to_dict()
+    traj, report = verified(problem, solve(problem, starts=args.starts))
     traj.save(args.out)
     if args.plot:
-        from armtraj.plotting import plot_trajectory
-
         plot_trajectory(problem, traj, args.plot)
-    summary = {
-        "status": traj.status,
-        "t_f": traj.t_f if len(traj.t) else None,
-        "feasible": report.feasible,
-        "solve_time_s": round(traj.solve_time_s, 4),
-        "iterations": traj.iterations,
-        "message": traj.message,
-    }
-    print(json.dumps(summary))
-    return EXIT_OK if traj.status == "ok" and report.feasible else EXIT_INFEASIBLE
+    print_json(
+        {
+            "status": traj.status,
+            "t_f": traj.t_f if len(traj.t) else None,
+            "feasible": is_feasible(report, traj),
+            "solve_time_s": round(traj.solve_time_s, 4),
+            "iterations": traj.iterations,
+            "message": traj.message,
+        }
+    )
+    return EXIT_OK if is_feasible(report, traj) else EXIT_INFEASIBLE
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from armtraj.check.verifier import verify
-    from armtraj.problem import Problem
-    from armtraj.trajectory import Trajectory
-
     report = verify(Problem.load(args.problem), Trajectory.load(args.trajectory))
-    print(json.dumps(report.to_dict(), indent=2))
+    print_json(report.to_dict(), indent=2)
     return EXIT_OK if report.feasible else EXIT_INFEASIBLE
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from armtraj.plotting import plot_trajectory
-    from armtraj.problem import Problem
-    from armtraj.trajectory import Trajectory
-
     plot_trajectory(Problem.load(args.problem), Trajectory.load(args.trajectory), args.out)
     return EXIT_OK
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from armtraj.paper import reproduce_paper
-
     rows = reproduce_paper(args.out, starts=args.starts)
     for row in rows:
-        print(json.dumps(row))
+        print_json(row)
     return EXIT_OK if all(r["feasible"] for r in rows) else EXIT_INFEASIBLE

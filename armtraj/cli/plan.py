@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import json
+import time
 from pathlib import Path
 
-from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
+from armtraj.check.feasible import is_feasible, verified
+from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK, print_json
+from armtraj.datagen.distributions import get_distribution
 from armtraj.errors import InputError
 from armtraj.io import write_json
+from armtraj.ocp.exact import solve
+from armtraj.ocp.structure import Structure
+from armtraj.paper import PAPER_CASES, load_case
+from armtraj.planner.pipeline import Planner, load_planner
+from armtraj.plotting import plot_trajectory
+from armtraj.problem import Problem
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,58 +38,39 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_demo)
 
 
-def _planner(model: str | None):
-    from armtraj.planner.pipeline import load_planner
-
+def _planner(model: str | None) -> Planner:
     if model is not None and not Path(model).exists():
         raise InputError(f"--model: {model} does not exist")
     return load_planner(model)
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from armtraj.check.verifier import verify
-    from armtraj.problem import Problem
-
     problem = Problem.load(args.problem)
     planner = _planner(args.model)
     try:
-        traj = planner.plan(problem, mode=args.mode)
+        planned = planner.plan(problem, mode=args.mode)
     except ValueError as err:  # a task the model cannot take (arm size, circle count)
         raise InputError(str(err)) from None
-    report = verify(problem, traj)
-    traj.extra["verify"] = report.to_dict()
+    traj, report = verified(problem, planned)
     traj.save(args.out)
     if args.plot:
-        from armtraj.plotting import plot_trajectory
-
         plot_trajectory(problem, traj, args.plot)
-    print(
-        json.dumps(
-            {
-                "status": traj.status,
-                "method": traj.method,
-                "t_f": traj.t_f if len(traj.t) else None,
-                "feasible": report.feasible,
-                "fallback": traj.extra.get("fallback"),
-                "stages_ms": {
-                    k: round(v * 1e3, 2) for k, v in traj.extra.get("stages", {}).items()
-                },
-            }
-        )
+    record = traj.plan
+    print_json(
+        {
+            "status": traj.status,
+            "method": traj.method,
+            "t_f": traj.t_f if len(traj.t) else None,
+            "feasible": is_feasible(report, traj),
+            "answered_by": record.answered_by if record else None,
+            "fallback": record.fallback if record else None,
+            "stages_ms": {k: round(v * 1e3, 2) for k, v in record.stages.items()} if record else {},
+        }
     )
-    return EXIT_OK if report.feasible else EXIT_INFEASIBLE
+    return EXIT_OK if is_feasible(report, traj) else EXIT_INFEASIBLE
 
 
 def _demo(args: argparse.Namespace) -> int:
-    import time
-
-    from armtraj.check.verifier import verify
-    from armtraj.datagen.distributions import get_distribution
-    from armtraj.ocp.exact import solve
-    from armtraj.ocp.structure import Structure
-    from armtraj.paper import PAPER_CASES, load_case
-    from armtraj.plotting import plot_trajectory
-
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     planner = _planner(args.model)
@@ -98,9 +87,10 @@ def _demo(args: argparse.Namespace) -> int:
         began = time.perf_counter()
         planned = planner.plan(problem)
         plan_s = time.perf_counter() - began
-        exact = solve(problem, starts=4)
-        planned_ok = verify(problem, planned).feasible
-        exact_ok = exact.status == "ok" and verify(problem, exact).feasible
+        planned, plan_report = verified(problem, planned)
+        exact, exact_report = verified(problem, solve(problem, starts=4))
+        planned_ok = is_feasible(plan_report, planned)
+        exact_ok = is_feasible(exact_report, exact)
         planned.save(out / f"{name}.json")
         exact.save(out / f"{name}.exact.json")
         plot_trajectory(problem, planned, out / f"{name}.png", title=name)
@@ -117,7 +107,7 @@ def _demo(args: argparse.Namespace) -> int:
                 "exact_feasible": exact_ok,
             }
         )
-        print(json.dumps(rows[-1]), flush=True)
+        print_json(rows[-1])
     write_json(out / "demo.json", rows)
     lines = [
         "| task | circles | planner t_f (s) | planner (ms) | method "

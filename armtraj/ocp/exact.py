@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -10,9 +11,9 @@ from armtraj.check.verifier import verify
 from armtraj.geometry import pose_clearance
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
-from armtraj.ocp.transcription import MinTimeOCP, is_finite_traj, ocp_for, strip_private
+from armtraj.ocp.transcription import MinTimeOCP, OCPSolution, is_finite_traj, ocp_for
 from armtraj.problem import Problem
-from armtraj.trajectory import Guess, Trajectory
+from armtraj.trajectory import Trajectory
 
 #: Re-solves with a tighter speed back-off when the verifier sees a bulge between knots.
 BACKOFF_RETRIES = 2
@@ -45,7 +46,8 @@ def solve(
     accepts it, after tightening the speed back-off if needed), ``infeasible`` when the task
     is proved infeasible or every start ended at a point of local infeasibility, ``failed``
     otherwise. Solver failures are reported in the status, never raised. With ``check`` the
-    verifier's report is in ``extra["verify"]``.
+    verifier's report is in ``extra["verify"]``; ``extra`` also records the starts tried, how
+    many converged and their t_f.
     """
     if starts < 1:
         raise ValueError(f"starts: must be at least 1, got {starts}")
@@ -66,41 +68,51 @@ def solve(
     ocp = ocp_for(Structure.of(problem), config)
     paths = seed_paths(problem, seeds, starts)
     results = [ocp.solve(problem, path_guess(problem, p, config.N, seeds)) for p in paths]
-    ok = [r for r in results if r.status == "ok"]
+    trajs = [r.trajectory for r in results]
+    ok = [r for r in results if r.trajectory.status == "ok"]
+    iterations = sum(t.iterations for t in trajs)
+    extra: dict = {}
     if ok:
-        best = min(ok, key=lambda r: r.t_f)
+        best = min(ok, key=lambda r: r.trajectory.t_f)
+        traj = best.trajectory
+        if check:
+            traj, more, extra = _verified(ocp, problem, best)
+            iterations += more
     else:
-        best = results[0]
-        if {r.status for r in results} == {"infeasible"}:
-            best.extra["message"] = (
-                f"believed: every one of {len(results)} starts ended at a point of local "
-                "infeasibility"
+        traj = trajs[0]
+        if {t.status for t in trajs} == {"infeasible"}:
+            traj = replace(
+                traj,
+                message=f"believed: every one of {len(trajs)} starts ended at a point of local "
+                "infeasibility",
             )
-    iterations = sum(r.iterations for r in results)
-    if check and best.status == "ok":
-        best, extra_iterations = _verified(ocp, problem, best)
-        iterations += extra_iterations
-    best.solve_time_s = time.perf_counter() - began
-    best.iterations = iterations
-    best.extra["starts_tried"] = len(results)
-    best.extra["starts_ok"] = len(ok)
-    best.extra["start_t_f"] = [r.t_f if r.status == "ok" else None for r in results]
-    strip_private(best)
-    if best.status != "ok" and not is_finite_traj(best):
-        best = Trajectory.failure(
+    extra.update(
+        starts_tried=len(trajs),
+        starts_ok=len(ok),
+        start_t_f=[t.t_f if t.status == "ok" else None for t in trajs],
+    )
+    elapsed = time.perf_counter() - began
+    if traj.status != "ok" and not is_finite_traj(traj):
+        return Trajectory.failure(
             n,
-            best.status,
+            traj.status,
             "exact",
-            best.message,
-            solve_time_s=best.solve_time_s,
-            iterations=best.iterations,
-            extra={k: v for k, v in best.extra.items() if k != "message"},
+            traj.message,
+            solve_time_s=elapsed,
+            iterations=iterations,
+            extra=extra,
         )
-    return best
+    return replace(traj, solve_time_s=elapsed, iterations=iterations, extra={**traj.extra, **extra})
 
 
-def _verified(ocp: MinTimeOCP, problem: Problem, traj: Trajectory) -> tuple[Trajectory, int]:
-    """Verify; on a speed bulge between knots, re-solve warm with a tighter back-off."""
+def _verified(
+    ocp: MinTimeOCP, problem: Problem, solution: OCPSolution
+) -> tuple[Trajectory, int, dict]:
+    """Verify; on a speed bulge between knots, re-solve warm with a tighter back-off.
+
+    Returns the trajectory (``failed`` if the verifier still rejects it), the extra solver
+    iterations and the metadata to record (the verifier's report, the back-off used)."""
+    traj = solution.trajectory
     report = verify(problem, traj)
     backoff = ocp.config.speed_backoff
     iterations = 0
@@ -111,18 +123,16 @@ def _verified(ocp: MinTimeOCP, problem: Problem, traj: Trajectory) -> tuple[Traj
         if over <= 0:  # not a speed problem: back-off cannot help
             break
         backoff += over + 5e-4
-        warm = Guess(
-            traj.t_f, traj.q, traj.qd, traj.tau, traj.extra["_lam_x"], traj.extra["_lam_g"]
-        )
-        retry = ocp.solve(problem, warm, speed_backoff=backoff)
-        iterations += retry.iterations
-        if retry.status != "ok":
+        retry = ocp.solve(problem, solution.warm_guess(), speed_backoff=backoff)
+        iterations += retry.trajectory.iterations
+        if retry.trajectory.status != "ok":
             break
-        traj = retry
+        solution, traj = retry, retry.trajectory
         report = verify(problem, traj)
-    traj.extra["verify"] = report.to_dict()
-    traj.extra["speed_backoff"] = backoff
     if not report.feasible:
-        traj.status = "failed"
-        traj.extra["message"] = f"converged, but the verifier rejects it: {report.reason}"
-    return traj, iterations
+        traj = replace(
+            traj,
+            status="failed",
+            message=f"converged, but the verifier rejects it: {report.reason}",
+        )
+    return traj, iterations, {"verify": report.to_dict(), "speed_backoff": backoff}

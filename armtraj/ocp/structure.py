@@ -14,10 +14,7 @@ class OCPConfig:
     """Discretisation and solver settings of the exact OCP."""
 
     N: int = 50  #: number of intervals (piecewise-constant torque)
-    substeps: int = (
-        3  #: collocation points (radau) or RK steps per interval; speeds bounded at each
-    )
-    integrator: str = "radau"  #: "radau" (Radau IIA collocation), "rk4" or "midpoint" (RK2)
+    substeps: int = 3  #: Radau collocation points per interval; speeds bounded at each
     body_points: int = 5  #: sample points per link for the body profile
     speed_backoff: float = 2e-4  #: relative margin on speed limits inside the OCP
     torque_weight: float = 1e-4  #: weight (s) of mean squared scaled torque: picks a smooth optimum
@@ -31,10 +28,6 @@ class OCPConfig:
             raise ValueError("OCPConfig: N >= 2, substeps >= 1 and body_points >= 2 required")
         if not 0 <= self.speed_backoff < 0.1:
             raise ValueError("OCPConfig.speed_backoff: must be in [0, 0.1)")
-        if self.integrator not in ("rk4", "midpoint", "radau"):
-            raise ValueError(
-                f"OCPConfig.integrator: rk4, midpoint or radau, not {self.integrator!r}"
-            )
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The exact minimum-time OCP, built once per problem structure and solved for many tasks.
 
-Discretisation (chosen by measurement, see ``bench/bench_discretisation.py``):
+Discretisation (chosen by measurement over RK4 multiple shooting and explicit midpoint):
 
 - ``N = 50`` uniform intervals of length ``h = t_f / N`` with piecewise-constant torque:
   exactly what a robot executes and what the verifier simulates.
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
 import casadi as ca
@@ -51,6 +52,20 @@ def _soft_body_height(body: Body, x):
     return height - 20.0 * (ca.fmax(x - hi, 0) + ca.fmax(lo - x, 0))
 
 
+@dataclass(frozen=True)
+class OCPSolution:
+    """One solve: the trajectory and IPOPT's multipliers, to warm-start a re-solve."""
+
+    trajectory: Trajectory
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+
+    def warm_guess(self) -> Guess:
+        """The solution as a guess for a warm re-solve of the same structure."""
+        t = self.trajectory
+        return Guess(t.t_f, t.q, t.qd, t.tau, self.lam_x, self.lam_g)
+
+
 class MinTimeOCP:
     """The NLP for one structure, with an IPOPT solver built once and reused per task."""
 
@@ -63,26 +78,11 @@ class MinTimeOCP:
         self.n, self.N, self.M, self.K = n, N, M, N * M
         tau_max = np.asarray(arm.torque_limit)
 
-        x = ca.SX.sym("x", 2 * n)
-        u = ca.SX.sym("u", n)
-        dt = ca.SX.sym("dt")
-        if self.config.integrator == "radau":
-            self._node_fraction = np.asarray(ca.collocation_points(M, "radau"))
-            self._collocation = self._radau_residual(model, tau_max)
-        else:
-            self._node_fraction = np.arange(1, M + 1) / M
-            if self.config.integrator == "rk4":
-                k1 = model.ode(x, u * tau_max)
-                k2 = model.ode(x + dt / 2 * k1, u * tau_max)
-                k3 = model.ode(x + dt / 2 * k2, u * tau_max)
-                k4 = model.ode(x + dt * k3, u * tau_max)
-                x_end = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            else:  # explicit midpoint (RK2)
-                k1 = model.ode(x, u * tau_max)
-                x_end = x + dt * model.ode(x + dt / 2 * k1, u * tau_max)
-            self.step = ca.Function("step", [x, u, dt], [x_end])
+        self._node_fraction = np.asarray(ca.collocation_points(M, "radau"))
+        #: residual of one interval's Radau collocation (the projection reuses it)
+        self.collocation = self._radau_residual(model, tau_max)
 
-        # --- decision variables: states at every RK4 node, knots every M nodes ---------------
+        # --- decision variables: states at every collocation node, knots every M nodes ---
         K = N * M
         T = ca.SX.sym("T")
         X = ca.SX.sym("X", 2 * n, K + 1)
@@ -100,20 +100,15 @@ class MinTimeOCP:
             g.append(ca.vec(expr))
             self._g_kinds.append((kind, expr.numel()))
 
-        if self.config.integrator == "radau":
-            inner = [k * M + j for k in range(N) for j in range(1, M)]
-            residual = self._collocation.map(N)(
-                X[:, 0:K:M],
-                X[:, inner] if inner else ca.SX(2 * n, 0),
-                X[:, M::M],
-                U,
-                ca.repmat(T / N, 1, N),
-            )
-            add(residual, "dynamics")
-        else:
-            U_nodes = ca.horzcat(*[U[:, k] for k in range(N) for _ in range(M)])  # per step
-            x_next = self.step.map(K)(X[:, :K], U_nodes, ca.repmat(T / K, 1, K))
-            add(x_next - X[:, 1:], "dynamics")
+        inner = [k * M + j for k in range(N) for j in range(1, M)]
+        residual = self.collocation.map(N)(
+            X[:, 0:K:M],
+            X[:, inner] if inner else ca.SX(2 * n, 0),
+            X[:, M::M],
+            U,
+            ca.repmat(T / N, 1, N),
+        )
+        add(residual, "dynamics")
         knots = X[:n, ::M]  # q at the N+1 knots
 
         # Circles: per interval, link and circle, a separating normal for both knot poses.
@@ -149,7 +144,7 @@ class MinTimeOCP:
             above = ca.Function("above_body", [qa], [ca.vertcat(*rows)])
             add(above.map(K + 1)(X[:n, :]) - P_clear, "nonneg")  # knots and inner nodes
 
-        # Tool speed at every RK4 node.
+        # Tool speed at every collocation node.
         if structure.tool_limit:
             xs = ca.SX.sym("x", 2 * n)
             v = model.tool_velocity(xs[:n], xs[n:])
@@ -237,7 +232,7 @@ class MinTimeOCP:
         return self.nodes_from_knots(guess.q, guess.qd)
 
     def nodes_from_knots(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Linear interpolation of knot states onto the RK4 nodes."""
+        """Linear interpolation of knot states onto the collocation nodes."""
         x = np.concatenate([q, qd], axis=1)
         s_knot = np.arange(self.N + 1, dtype=float)
         s_node = np.concatenate([[0.0], (np.arange(self.N)[:, None] + self._node_fraction).ravel()])
@@ -297,7 +292,7 @@ class MinTimeOCP:
 
     def solve(
         self, problem: Problem, guess: Guess, *, speed_backoff: float | None = None
-    ) -> Trajectory:
+    ) -> OCPSolution:
         """Solve one task from one initial guess; never raises for solver failures."""
         lbx, ubx, lbg, ubg, p = self.bounds(problem, speed_backoff)
         u0 = np.clip(guess.tau / np.asarray(problem.arm.torque_limit), -1, 1)
@@ -312,13 +307,14 @@ class MinTimeOCP:
         try:
             sol = self.solver(**args)
         except RuntimeError as err:  # evaluation errors (NaN) end as a recorded failure
-            return Trajectory.failure(
+            failure = Trajectory.failure(
                 self.n,
                 "failed",
                 "exact",
                 f"solver error: {err}",
                 solve_time_s=time.perf_counter() - started,
             )
+            return OCPSolution(failure)
         elapsed = time.perf_counter() - started
         stats = self.solver.stats()
         ret = stats.get("return_status", "unknown")
@@ -340,12 +336,13 @@ class MinTimeOCP:
             method="exact",
             solve_time_s=elapsed,
             iterations=int(stats.get("iter_count", 0)),
-            extra={"message": message},
+            message=message,
         )
-        traj.extra["_lam_x"] = np.asarray(sol["lam_x"]).ravel()
-        traj.extra["_lam_g"] = np.asarray(sol["lam_g"]).ravel()
-        traj.extra["_w"] = np.asarray(sol["x"]).ravel()
-        return traj
+        return OCPSolution(
+            traj,
+            lam_x=np.asarray(sol["lam_x"]).ravel(),
+            lam_g=np.asarray(sol["lam_g"]).ravel(),
+        )
 
 
 def ocp_for(structure: Structure, config: OCPConfig | None = None) -> MinTimeOCP:
@@ -358,19 +355,8 @@ def _built_ocp(structure: Structure, config: OCPConfig) -> MinTimeOCP:
     return MinTimeOCP(structure, config)
 
 
-def strip_private(traj: Trajectory) -> Trajectory:
-    """Drop solver internals (multipliers) kept under underscore keys."""
-    traj.extra = {k: v for k, v in traj.extra.items() if not k.startswith("_")}
-    return traj
-
-
-def time_lower_bound(problem: Problem) -> float:
-    """t_f can be no shorter than the slowest joint's travel at its speed limit."""
-    d = np.abs(np.asarray(problem.goal) - np.asarray(problem.start))
-    return float(np.max(d / np.asarray(problem.arm.velocity_limit)))
-
-
 def is_finite_traj(traj: Trajectory) -> bool:
+    """Whether the trajectory has samples and every number in it is finite."""
     return (
         bool(len(traj.t))
         and all(np.all(np.isfinite(a)) for a in (traj.t, traj.q, traj.qd, traj.tau))

@@ -35,12 +35,15 @@ from typing import Any
 import numpy as np
 
 from armtraj.check.certificate import CertifyConfig, proves_disconnected
-from armtraj.check.fastcheck import FastChecker
+from armtraj.check.fastcheck import FastChecker, FastReport
+from armtraj.geometry import circle_gaps
+from armtraj.ocp.exact import solve
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.ocp.transcription import MinTimeOCP
 from armtraj.planner.path import PathConfig, clear_path, fit_path
 from armtraj.planner.projection import Projector, stretched
+from armtraj.planner.result import PlanRecord, Rejected
 from armtraj.planner.retime import RetimeConfig, Retimer
 from armtraj.problem import Problem
 from armtraj.trajectory import Guess, Trajectory
@@ -211,88 +214,102 @@ class Planner:
 
     def _finish(self, problem: Problem, guess: Guess, mode: str, predict_s: float) -> Trajectory:
         stages: dict[str, float] = {"predict_s": predict_s}
-        cand, report, iterations = self._candidate(problem, guess, mode, stages)
-        passed = _passed(report)
-        if passed or not self.config.fallback:
-            return self._finished(cand, report, stages, iterations, passed)
-        rejected = {"method": cand.method, "check": _check_record(report)}
+        first = self._candidate(problem, guess, mode, stages)
+        tried = first.tried
+        if first.passed or not self.config.fallback:
+            answered = "candidate" if first.passed else "none"
+            return _planned(
+                first,
+                PlanRecord(
+                    mode,
+                    answered,
+                    stages,
+                    tried,
+                    first.report,
+                    refine_rejected=first.refine_rejected,
+                ),
+            )
+        rejected = Rejected(first.trajectory.method, first.report)
         if self.config.certify is not None:
             # Before seconds of exact search: is there anything to find?
             t0 = time.perf_counter()
             proved = proves_disconnected(problem, self.config.certify)
             stages["certify_s"] = time.perf_counter() - t0
             if proved:
+                record = PlanRecord(mode, "certificate", stages, tried, rejected=rejected)
                 return Trajectory.failure(
                     problem.arm.n,
                     "infeasible",
                     "certificate",
                     "proved: start and goal lie in different components of the collision-free "
-                    "configuration space (armtraj.certify)",
-                    solve_time_s=sum(stages.values()),
-                    iterations=iterations,
-                    extra={"stages": stages, "fallback": False, "rejected": rejected},
+                    "configuration space (armtraj.check.certificate)",
+                    solve_time_s=record.total_s,
+                    iterations=first.iterations,
+                    plan=record,
                 )
+        iterations = first.iterations
         if self.config.rescue is not None:
             # The network's path goes the wrong way round: try the shortest free path of a
             # coarse joint-space grid instead (tens of milliseconds, not seconds).
             t0 = time.perf_counter()
             paths = seed_paths(problem, self.config.rescue, 1)
             own: dict[str, float] = {}
-            report = None
+            rescue = None
             if paths:
                 seed = path_guess(problem, paths[0], self.param.N, self.config.rescue)
-                cand, report, more = self._candidate(
-                    problem, seed, "project" if mode == "raw" else mode, own
-                )
-                iterations += more
+                rescue = self._candidate(problem, seed, "project" if mode == "raw" else mode, own)
+                iterations += rescue.iterations
+                tried += rescue.tried
             stages["rescue_s"] = time.perf_counter() - t0
-            if _passed(report):
-                cand.extra["rescued"] = {"rejected": rejected, "stages": own}
-                return self._finished(cand, report, stages, iterations, True)
-        from armtraj.ocp.exact import solve
-
+            if rescue is not None and rescue.passed:
+                record = PlanRecord(
+                    mode,
+                    "rescue",
+                    stages,
+                    tried,
+                    rescue.report,
+                    rejected,
+                    own,
+                    rescue.refine_rejected,
+                )
+                return _planned(rescue, record, iterations)
         t0 = time.perf_counter()
         exact = solve(problem, starts=self.config.fallback_starts, config=self.ocp_config)
         stages["fallback_s"] = time.perf_counter() - t0
-        exact.method = "fallback-exact"
-        exact.iterations += iterations
-        exact.solve_time_s = sum(stages.values())
-        exact.extra.update({"stages": stages, "fallback": True, "rejected": rejected})
-        return exact
+        record = PlanRecord(mode, "fallback", stages, tried, rejected=rejected)
+        return replace(
+            exact,
+            method="fallback-exact",
+            iterations=exact.iterations + iterations,
+            solve_time_s=record.total_s,
+            plan=record,
+        )
 
-    def _candidate(self, problem: Problem, guess: Guess, mode: str, stages: dict[str, float]):
-        """The mode's candidate from one guess, its check report and its solver iterations."""
+    def _candidate(
+        self, problem: Problem, guess: Guess, mode: str, stages: dict[str, float]
+    ) -> _Candidate:
+        """The mode's candidate from one guess, with its check and its solver iterations."""
         if mode == "raw":
             cand = _trajectory(guess, "raw")
-            return cand, self._timed_check(problem, cand, stages), 0
+            return _Candidate(cand, self._timed_check(problem, cand, stages))
         projected, cand, report = self._project(problem, guess, stages)
         if mode != "refine":
-            return cand, report, 0
+            return _Candidate(cand, report)
         t0 = time.perf_counter()
         # Circles far from the predicted path cannot become active in a few iterations:
         # refine without them (a smaller NLP); the check sees them all.
         near = _near_circles(problem, projected.q, self.config.prune_distance)
-        refined = self._ocp(near).solve(near, projected)
-        refined.method = "refined"
+        refined = replace(self._ocp(near).solve(near, projected).trajectory, method="refined")
         stages["refine_s"] = stages.get("refine_s", 0.0) + time.perf_counter() - t0
         refined_report = self._timed_check(problem, refined, stages)
         # Keep the projection when the refined iterate fails the check or is slower (an
         # iteration cap can end IPOPT anywhere).
         if _passed(refined_report) and (not _passed(report) or refined.t_f <= cand.t_f):
-            return refined, refined_report, refined.iterations
-        cand.extra["refine_rejected"] = refined.status
-        return cand, report, refined.iterations
-
-    @staticmethod
-    def _finished(cand: Trajectory, report, stages: dict, iterations: int, passed: bool):
-        """The candidate as the plan: status from the check, timings and check recorded."""
-        cand.extra = {k: v for k, v in cand.extra.items() if not k.startswith("_")}
-        cand.extra["check"] = _check_record(report)
-        cand.status = "ok" if passed else "failed"  # a capped iterate that passes is a plan
-        cand.solve_time_s = sum(stages.values())
-        cand.iterations = iterations
-        cand.extra.update({"stages": stages, "fallback": False})
-        return cand
+            return _Candidate(refined, refined_report, refined.iterations, tried=2)
+        why = refined.message if not _passed(refined_report) else "slower than the projection"
+        if refined_report is not None and not refined_report.feasible:
+            why = f"{refined.message}; the check rejects it: {refined_report.reason}"
+        return _Candidate(cand, report, refined.iterations, tried=2, refine_rejected=why)
 
     def _project(self, problem: Problem, guess: Guess, stages: dict[str, float]):
         """Path fit, circle clearing, retiming, projection and check (with one speed repair):
@@ -335,31 +352,52 @@ class Planner:
         return report
 
 
-def _passed(report) -> bool:
+def _passed(report: FastReport | None) -> bool:
     return report is not None and report.feasible
 
 
-def _check_record(report) -> dict | None:
-    """The fast check's report as the trajectory records it (None: nothing to check)."""
-    if report is None:
-        return None
-    return {
-        "feasible": report.feasible,
-        "reason": report.reason,
-        "speed_ratio": report.speed_ratio,
-        "circle_gap": report.circle_gap,
-        "body_gap": report.body_gap,
-        "goal_q_error": report.goal_q_error,
-        "goal_qd_error": report.goal_qd_error,
-    }
+@dataclass(frozen=True)
+class _Candidate:
+    """One candidate trajectory with its fast check and what it cost."""
+
+    trajectory: Trajectory
+    report: FastReport | None
+    iterations: int = 0  #: solver iterations spent on it
+    tried: int = 1  #: candidates built for it (projection, and refinement in refine mode)
+    refine_rejected: str | None = None  #: why a refined iterate was not kept
+
+    @property
+    def passed(self) -> bool:
+        return _passed(self.report)
+
+
+def _planned(cand: _Candidate, record: PlanRecord, iterations: int | None = None) -> Trajectory:
+    """The candidate as the plan: status from the check, timings and the record attached.
+
+    An ``ok`` plan is one the fast check passed; the message says what was accepted."""
+    passed = cand.passed
+    if passed:
+        message = f"{cand.trajectory.method}: passed the fast check"
+        if cand.trajectory.method == "refined":  # say which iterate was accepted
+            message = f"refined: IPOPT's iterate ({cand.trajectory.message}) passed the fast check"
+    elif cand.report is None:
+        message = f"{cand.trajectory.method}: nothing to check ({cand.trajectory.message})"
+    else:
+        message = f"{cand.trajectory.method}: the fast check rejects it: {cand.report.reason}"
+    return replace(
+        cand.trajectory,
+        status="ok" if passed else "failed",
+        message=message,
+        solve_time_s=record.total_s,
+        iterations=cand.iterations if iterations is None else iterations,
+        plan=record,
+    )
 
 
 def _near_circles(problem: Problem, q: np.ndarray, distance: float) -> Problem:
     """The problem with only the circles within ``distance`` of the arm along ``q``."""
     if not problem.circles:
         return problem
-    from armtraj.geometry import circle_gaps
-
     gaps = circle_gaps(problem.arm, q, problem.circles_array).min(axis=(0, 1))
     keep = tuple(c for c, g in zip(problem.circles, gaps, strict=True) if g < distance)
     return problem if len(keep) == len(problem.circles) else replace(problem, circles=keep)

@@ -51,7 +51,7 @@ class Projector:
         n, N, K, M = ocp.n, ocp.N, ocp.K, ocp.M
         nodes = ca.SX.sym("nodes", 2 * n, M + 1)
         u, h = ca.SX.sym("u", n), ca.SX.sym("h")
-        r = ocp._collocation(nodes[:, 0], nodes[:, 1:M], nodes[:, M], u, h)
+        r = ocp.collocation(nodes[:, 0], nodes[:, 1:M], nodes[:, M], u, h)
         block = ca.densify(ca.jacobian(r, ca.vertcat(ca.vec(nodes), u)))
         X, U, T = ca.MX.sym("X", 2 * n, K + 1), ca.MX.sym("U", n, N), ca.MX.sym("T")
         spans = [k * M + j for k in range(N) for j in range(M + 1)]

@@ -1,0 +1,80 @@
+"""The planner's record of how it found a trajectory: stages, check, who answered, candidates.
+
+A planned `Trajectory` carries one `PlanRecord` in its ``plan`` field. In the trajectory file
+it is written under the keys earlier versions used (``stages``, ``check``, ``fallback``,
+``rescued``, ``rejected``), plus ``answered_by``, ``candidates`` and ``refine_rejected``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from armtraj.check.fastcheck import FastReport
+
+#: Who gave the planner's answer: its first candidate, the rescue candidate from a grid path,
+#: the infeasibility certificate, the exact fallback, or nobody (a failed candidate with the
+#: fallback switched off).
+ANSWERED_BY = ("candidate", "rescue", "certificate", "fallback", "none")
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A candidate the fast check rejected before the planner tried something else."""
+
+    method: str  #: what produced it ("projected", "refined", "raw")
+    check: FastReport | None  #: the check's report (None: nothing to check)
+
+
+@dataclass(frozen=True)
+class PlanRecord:
+    """How the planner answered one task."""
+
+    mode: str  #: "raw", "project" or "refine"
+    answered_by: str  #: one of `ANSWERED_BY`
+    stages: dict[str, float]  #: wall time (s) per stage: predict_s, retime_s, check_s, ...
+    candidates: int  #: candidates built and checked (projection, refinement, rescue)
+    check: FastReport | None = None  #: the fast check of the answer (None: not checked)
+    rejected: Rejected | None = None  #: the first candidate, where it was rejected
+    rescue_stages: dict[str, float] = field(default_factory=dict)  #: the rescue's own stages
+    #: a refined iterate that was not kept, and why (its IPOPT status or the check's reason)
+    refine_rejected: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.answered_by not in ANSWERED_BY:
+            raise ValueError(f"answered_by: one of {ANSWERED_BY}, got {self.answered_by!r}")
+
+    @property
+    def fallback(self) -> bool:
+        """Whether the exact solver gave the answer."""
+        return self.answered_by == "fallback"
+
+    @property
+    def total_s(self) -> float:
+        """The planner's wall time over all stages."""
+        return float(sum(self.stages.values()))
+
+    def to_dict(self) -> dict:
+        """The trajectory file's planner keys."""
+        rejected = None
+        if self.rejected is not None:
+            rejected = {"method": self.rejected.method, "check": _check(self.rejected.check)}
+        d: dict = {
+            "stages": dict(self.stages),
+            "fallback": self.fallback,
+            "answered_by": self.answered_by,
+            "candidates": self.candidates,
+            "mode": self.mode,
+        }
+        if self.answered_by != "certificate" and self.answered_by != "fallback":
+            d["check"] = _check(self.check)
+        if self.answered_by == "rescue":
+            d["rescued"] = {"rejected": rejected, "stages": dict(self.rescue_stages)}
+        elif rejected is not None:
+            d["rejected"] = rejected
+        if self.refine_rejected is not None:
+            d["refine_rejected"] = self.refine_rejected
+        return d
+
+
+def _check(report: FastReport | None) -> dict | None:
+    return None if report is None else asdict(report)
