@@ -34,6 +34,7 @@ class Arm:
 
     @property
     def n(self) -> int:
+        """The number of links."""
         return len(self.lengths)
 
     @cached_property
@@ -47,6 +48,7 @@ class Arm:
         return {k: v for k, v in self.__dict__.items() if k != "model"}
 
     def to_dict(self) -> dict:
+        """The arm as the problem file's arm object."""
         d = {
             "lengths": list(self.lengths),
             "com": list(self.com),
@@ -94,6 +96,7 @@ REST_POSES = {"hera": (2.356, 0.0), "planar3": (2.356, 0.0, 0.0)}
 
 
 def preset(name: str) -> Arm:
+    """The preset arm called name (KeyError names the presets)."""
     try:
         return PRESETS[name]()
     except KeyError:

@@ -48,6 +48,8 @@ def compiled(fn: ca.Function) -> ca.Function:
 
 
 def cache_dir() -> Path:
+    """Where compiled kernels are cached: $ARMTRAJ_CACHE_DIR, else $XDG_CACHE_HOME/armtraj,
+    else ~/.cache/armtraj."""
     if os.environ.get("ARMTRAJ_CACHE_DIR"):
         return Path(os.environ["ARMTRAJ_CACHE_DIR"])
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"

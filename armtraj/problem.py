@@ -51,6 +51,7 @@ def _vector(value: Any, name: str, n: int | None = None, **checks: bool) -> tupl
 
 
 def parse_arm(value: Any) -> Arm:
+    """The arm field: a preset name or an object of link parameters and limits."""
     if isinstance(value, str):
         try:
             return preset(value)
@@ -90,6 +91,7 @@ def parse_arm(value: Any) -> Arm:
 
 
 def parse_body(value: Any) -> Body | None:
+    """The body field: "hera", null or a polynomial profile over an x range."""
     if value is None:
         return None
     if value == "hera":
@@ -128,6 +130,7 @@ class Problem:
 
     @classmethod
     def from_dict(cls, d: Any) -> Problem:
+        """Parse and validate a problem object (an InputError names the field)."""
         if not isinstance(d, dict):
             raise InputError(f"problem: expected a JSON object, got {type(d).__name__}")
         if d.get("schema") != SCHEMA:
@@ -158,9 +161,11 @@ class Problem:
 
     @classmethod
     def load(cls, path: str | Path) -> Problem:
+        """Read and validate a problem file."""
         return cls.from_dict(read_json(path, "problem"))
 
     def to_dict(self) -> dict:
+        """The armtraj.problem/1 JSON object."""
         return {
             "schema": SCHEMA,
             "arm": self.arm.name if self.arm.name else self.arm.to_dict(),
@@ -173,10 +178,12 @@ class Problem:
         }
 
     def save(self, path: str | Path) -> None:
+        """Write the problem file."""
         write_json(path, self.to_dict())
 
     @property
     def circles_array(self) -> np.ndarray:
+        """The circles as an array (C, 3) of x, y, r."""
         return np.asarray(self.circles, float).reshape(-1, 3)
 
     def validate(self) -> None:

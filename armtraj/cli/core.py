@@ -16,6 +16,7 @@ from armtraj.trajectory import Trajectory
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add solve, verify, plot and reproduce-paper."""
     p = sub.add_parser("solve", help="solve a problem file with the exact OCP")
     p.add_argument("problem", help="armtraj.problem/1 JSON file")
     p.add_argument("-o", "--out", required=True, help="trajectory JSON to write")

@@ -20,6 +20,7 @@ from armtraj.problem import Problem
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add plan and demo."""
     p = sub.add_parser("plan", help="plan a problem file with the learned planner")
     p.add_argument("problem", help="armtraj.problem/1 JSON file")
     p.add_argument("-o", "--out", required=True, help="trajectory JSON to write")

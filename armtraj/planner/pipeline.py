@@ -99,6 +99,7 @@ class PlannerConfig:
 
 
 def shipped_model_path() -> Path:
+    """The folder of the model shipped in the package."""
     return Path(str(resources.files("armtraj") / "shipped"))
 
 
@@ -437,6 +438,7 @@ def plan(
 def plan_batch(
     problems: list[Problem], model: str | Path | Planner | None = None, mode: str = "refine"
 ) -> list[Trajectory]:
+    """Plan many tasks with one batched prediction (model=None: the shipped model)."""
     planner = model if isinstance(model, Planner) else _cached_planner(_key(model))
     return planner.plan_batch(problems, mode)
 
