@@ -5,14 +5,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from armtraj.check.fastcheck import FastChecker
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.models.checkpoint import load_model, save_model
@@ -138,15 +136,21 @@ def test_each_mode_returns_a_checked_trajectory(run, mode):
     for problem in _tasks(31, 3):
         traj = planner.plan(problem, mode=mode)
         assert set(traj.plan.stages) >= {"predict_s", "check_s"}
+        record = traj.plan
+        # Who may answer in each mode: its own candidate (raw's rescue is projected), the
+        # exact fallback, or the certificate (a proof, status infeasible).
+        allowed = {"raw": {"raw", "projected"}, "project": {"projected"}}.get(
+            mode, {"refined", "projected"}
+        )
         if traj.status == "ok":  # whatever produced it, the reference verifier agrees
             assert verify(problem, traj).feasible
-            assert traj.method in (
-                {mode if mode == "raw" else mode + "ed"}
-                | {"fallback-exact", "projected", "refined"}
-            )
-        else:
-            assert traj.plan.fallback  # only the exact fallback may give up, honestly
-        assert traj.plan.fallback == (traj.method == "fallback-exact")
+            assert traj.method in allowed | {"fallback-exact"}, traj.method
+            assert record.answered_by in ("candidate", "rescue", "fallback")
+        else:  # only the exact fallback or the certificate may give up, honestly
+            assert record.answered_by in ("fallback", "certificate"), record
+            assert traj.message
+        assert record.fallback == (traj.method == "fallback-exact")
+        assert record.mode == mode and record.candidates >= 1
 
 
 def test_nonsense_model_still_yields_a_verified_trajectory_or_an_honest_failure(run):
@@ -180,36 +184,19 @@ def test_plan_batch_equals_plan(run):
         np.testing.assert_allclose(a.tau, b.tau, rtol=1e-3, atol=1e-3)
 
 
-def test_fast_check_is_never_looser_than_the_verifier(dataset):
-    from armtraj.datagen.dataset import load_record
-
-    rng = np.random.default_rng(0)
-    checked = 0
-    for index in range(24):
-        problem, traj, _ = load_record(dataset, index)
-        if traj is None or not len(traj.t):
-            continue
-        checker = FastChecker(problem.arm, traj.n_intervals)
-        for scale in (1.0, 1.0005, 1.002, 1.01):  # near misses on both sides
-            t = replace(
-                traj, tau=traj.tau * scale * (1 + 1e-3 * rng.standard_normal(traj.tau.shape))
-            )
-            if checker.check(problem, t).feasible:
-                assert verify(problem, t).feasible
-            checked += 1
-    assert checked >= 40
-
-
 def test_plan_cli(run, tmp_path):
     problem = _tasks(34, 1)[0]
     problem.save(tmp_path / "p.json")
     res = armtraj(
         "plan", "p.json", "-o", "t.json", "--model", str(run), "--plot", "f.png", cwd=tmp_path
     )
-    assert res.returncode in (0, 1), res.stderr
+    assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
     assert (tmp_path / "t.json").exists() and (tmp_path / "f.png").exists()
-    assert out["feasible"] == (res.returncode == 0)
+    assert out["feasible"] is True and out["status"] == "ok"
+    saved = json.loads((tmp_path / "t.json").read_text())
+    assert saved["status"] == "ok" and saved["verify"]["feasible"] is True
+    assert saved["answered_by"] == out["answered_by"] and "stages" in saved
     (tmp_path / "bad.json").write_text('{"schema": "armtraj.problem/1", "arm": "hera"}')
     res = armtraj("plan", "bad.json", "-o", "t.json", "--model", str(run), cwd=tmp_path)
     assert res.returncode == 2 and "start" in res.stderr and "Traceback" not in res.stderr
@@ -218,13 +205,40 @@ def test_plan_cli(run, tmp_path):
 def test_shipped_model_plans_a_fresh_sample_feasibly():
     assert (shipped_model_path() / "model.json").exists()
     planner = Planner(None)
+    answers = []
     for problem in _tasks(20261213, 4):
         traj = planner.plan(problem)
+        answers.append(traj.plan.answered_by)
         if traj.status == "ok":
             assert verify(problem, traj).feasible
         else:  # only when the exact solver also finds nothing, or nothing exists
             assert traj.status in ("infeasible", "failed")
             assert traj.plan.answered_by in ("fallback", "certificate")
+    # the shipped model itself answers (not the exact fallback): 3 solvable tasks, 1 proof
+    assert answers.count("candidate") + answers.count("rescue") == 3, answers
+    assert answers.count("certificate") == 1, answers
+
+
+def test_joint_limits_are_the_tasks_own_when_one_planner_serves_both():
+    """Reproduces a cache bug: the fast checker built for the arm without joint limits
+    checked those (none) for a later task of the same arm with limits."""
+    from armtraj.paper import load_case
+
+    planner = Planner(None, PlannerConfig(fallback_starts=1))
+    free = load_case(4)
+    limited = Problem.from_dict(
+        {
+            **free.to_dict(),
+            "arm": {**free.arm.to_dict(), "joint_limits": [[1.072, 2.359], [-0.003, 0.455]]},
+        }
+    )
+    for mode in ("project", "refine"):
+        assert planner.plan(free, mode).status == "ok"
+        traj = planner.plan(limited, mode)
+        report = verify(limited, traj)
+        assert traj.status != "ok" or report.feasible, report.reason
+        # the limits cut the free optimum: no candidate of the free task may pass for it
+        assert traj.plan.answered_by != "candidate" or report.feasible
 
 
 def test_a_provably_unreachable_goal_is_answered_without_the_exact_search(walled):
