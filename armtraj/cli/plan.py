@@ -14,7 +14,7 @@ from armtraj.io import write_json
 from armtraj.ocp.exact import solve
 from armtraj.ocp.structure import Structure
 from armtraj.paper import PAPER_CASES, load_case
-from armtraj.planner.pipeline import Planner, load_planner
+from armtraj.planner.pipeline import Planner, PlannerConfig, load_planner
 from armtraj.plotting import plot_trajectory
 from armtraj.problem import Problem
 
@@ -27,6 +27,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", help="run or checkpoint folder (default: the shipped model)")
     p.add_argument("--mode", default="refine", choices=["raw", "project", "refine"])
     p.add_argument("--plot", help="also write a figure (PNG)")
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        default=PlannerConfig().time_budget_s,
+        help="seconds one plan may take, exact fallback included (default %(default)s)",
+    )
     p.set_defaults(handler=_plan)
 
     p = sub.add_parser(
@@ -39,15 +45,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_demo)
 
 
-def _planner(model: str | None) -> Planner:
+def _planner(
+    model: str | None, time_budget_s: float | None = PlannerConfig().time_budget_s
+) -> Planner:
     if model is not None and not Path(model).exists():
         raise InputError(f"--model: {model} does not exist")
-    return load_planner(model)
+    if time_budget_s is not None and not time_budget_s > 0:
+        raise InputError(f"--time-budget: must be positive, got {time_budget_s}")
+    return load_planner(model, PlannerConfig(time_budget_s=time_budget_s))
 
 
 def _plan(args: argparse.Namespace) -> int:
     problem = Problem.load(args.problem)
-    planner = _planner(args.model)
+    planner = _planner(args.model, args.time_budget)
     try:
         planned = planner.plan(problem, mode=args.mode)
     except ValueError as err:  # a task the model cannot take (arm size, circle count)

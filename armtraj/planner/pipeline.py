@@ -88,12 +88,17 @@ class PlannerConfig:
     torch_threads: int = 1  #: the network is small: threads cost more than they save
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
+    #: wall-clock budget (s) of one plan call; the exact fallback gets what is left, and past
+    #: it the answer is an honest failure that says so (None: no bound)
+    time_budget_s: float | None = 10.0
     path: PathConfig = PathConfig()  #: the predicted path: spline fit and circle clearing
     retime: RetimeConfig = RetimeConfig()  #: time-optimal retiming of the predicted path
 
     def __post_init__(self) -> None:
         if self.refine_iterations < 1 or self.project_iterations < 0 or self.fallback_starts < 1:
             raise ValueError("PlannerConfig: iteration caps and fallback_starts must be positive")
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise ValueError("PlannerConfig.time_budget_s: must be positive (or None)")
         if not 1.0 <= self.project_stretch < 1.2:
             raise ValueError("PlannerConfig.project_stretch: must be in [1, 1.2)")
 
@@ -275,7 +280,11 @@ class Planner:
                 )
                 return _planned(rescue, record, iterations)
         t0 = time.perf_counter()
-        exact = solve(problem, starts=self.config.fallback_starts, config=self.ocp_config)
+        budget = self.config.time_budget_s
+        left = None if budget is None else max(budget - sum(stages.values()), 1e-3)
+        exact = solve(
+            problem, starts=self.config.fallback_starts, config=self.ocp_config, time_budget_s=left
+        )
         stages["fallback_s"] = time.perf_counter() - t0
         record = PlanRecord(mode, "fallback", stages, tried, rejected=rejected)
         return replace(
