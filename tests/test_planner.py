@@ -264,3 +264,18 @@ def test_demo_plans_the_paper_cases_and_writes_its_outputs(tmp_path):
         assert verify(problem, planned).feasible
         assert (tmp_path / "demo" / f"{r['task']}.png").stat().st_size > 10_000
     assert "| case4 |" in (tmp_path / "demo" / "demo.md").read_text()
+
+
+def test_a_plan_call_keeps_its_time_budget():
+    """Reproduces 216 s spent in the exact fallback on a tool-speed limit nobody can meet."""
+    import time
+
+    from armtraj.paper import load_case
+
+    crawl = replace(load_case(1), tool_speed_limit=1e-6)
+    planner = Planner(None, PlannerConfig(time_budget_s=3.0, fallback_starts=4))
+    began = time.perf_counter()
+    traj = planner.plan(crawl, "project")
+    elapsed = time.perf_counter() - began
+    assert elapsed < 3.0 + 2.0, elapsed  # the budget, plus one IPOPT iteration's overshoot
+    assert traj.status in ("failed", "infeasible") and traj.message
