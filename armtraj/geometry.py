@@ -247,3 +247,48 @@ def pose_clearance(arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | No
     if body is not None:
         gaps = np.minimum(gaps, body_gaps(arm, q, body).min(axis=-1))
     return gaps
+
+
+def body_edge_gaps(arm: Arm, q: np.ndarray, body: Body, margin: np.ndarray) -> np.ndarray:
+    """The body profile continued flat for ``margin`` metres past each end of its x range:
+    min of y - profile(end) over every link's points with x in [lo - margin, lo] or
+    [hi, hi + margin], per link: (..., n_links); +inf where a link has no such point.
+
+    ``margin`` broadcasts against (..., n_links). With `body_gaps` this bounds the gap of
+    a pose that is within ``margin`` of this one (the verifier's proof between samples):
+    a link point that moves into the x range must come from within the margin outside it.
+    Link 1's mount is exempt as in `body_gaps`.
+    """
+    p = joint_positions_np(arm, q)
+    a = p[..., :-1, :].copy()
+    b = p[..., 1:, :]
+    a[..., 0, :] = (b[..., 0, :] - a[..., 0, :]) / arm.lengths[0] * MOUNT_RADIUS
+    margin = np.broadcast_to(np.asarray(margin, float), a.shape[:-1])
+    lo, hi = body.x_range
+    level_lo, level_hi = (float(v) for v in body.height(np.array([lo, hi])))
+    left = _segment_level_gap(a, b, lo - margin, np.full_like(margin, lo), level_lo)
+    right = _segment_level_gap(a, b, np.full_like(margin, hi), hi + margin, level_hi)
+    return np.minimum(left, right)
+
+
+def _segment_level_gap(
+    a: np.ndarray, b: np.ndarray, x0: np.ndarray, x1: np.ndarray, level: float
+) -> np.ndarray:
+    """Min of y - level over the points of segments [a, b] with x in [x0, x1] (elementwise
+    over the leading axes); +inf where the segment has no such point. y is linear along a
+    segment, so the minimum is at an end of the admissible part."""
+    ax, ay = a[..., 0], a[..., 1]
+    dx, dy = b[..., 0] - ax, b[..., 1] - ay
+    flat = np.abs(dx) < 1e-15
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_a = (x0 - ax) / dx
+        s_b = (x1 - ax) / dx
+    s0 = np.where(flat, 0.0, np.clip(np.minimum(s_a, s_b), 0.0, 1.0))
+    s1 = np.where(flat, 1.0, np.clip(np.maximum(s_a, s_b), 0.0, 1.0))
+    empty = np.where(
+        flat,
+        (ax < x0) | (ax > x1),
+        (np.maximum(s_a, s_b) < 0.0) | (np.minimum(s_a, s_b) > 1.0) | (x1 < x0),
+    )
+    low = np.minimum(ay + s0 * dy, ay + s1 * dy) - level
+    return np.where(empty, np.inf, low)

@@ -1,13 +1,15 @@
-"""The reference verifier: feasible trajectories pass, violations between knots are caught.
+"""The reference verifier: feasible trajectories pass, violations between knots are caught,
+and so are violations between the verifier's own grid samples (its proof between them).
 
 Most trajectories here are built without the OCP: three long intervals of constant torque on
 the HERA arm, the last one's torque solved so that the arm ends at rest. Their speeds, joint
-angles and link positions peak between knots, which is what the tests exploit.
+angles and link positions peak between knots, which is what the tests exploit. A 40 times
+finer simulation of the same motion stands in for the truth between grid samples.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -24,6 +26,7 @@ from armtraj.check.verifier import (
     simulate,
     verify,
 )
+from armtraj.errors import InputError
 from armtraj.geometry import Body, body_gaps, circle_gaps
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
@@ -42,6 +45,12 @@ class Swing:
     knots: np.ndarray  #: states at the knots, (N+1) x 2n
     dense_t: np.ndarray  #: verifier grid times
     dense: np.ndarray  #: states on the verifier grid
+    fine_t: np.ndarray  #: FINE times per grid step, the grid's among them
+    fine: np.ndarray  #: states at fine_t
+
+
+#: The fine simulation's steps per step of the verifier's grid (21 points per interval).
+FINE = 40
 
 
 def _arm_dict(**override) -> dict:
@@ -93,7 +102,10 @@ def swing() -> Swing:
     assert np.abs(knots[-1][2:]).max() < 1e-9  # construction: ends at rest
     traj = _traj(t, np.array(knots), tau)
     dense_t, dense = simulate(_problem(knots[-1][:2]), traj)
-    return Swing(t, tau, np.array(knots), dense_t, dense)
+    fine_cfg = VerifyConfig(points_per_interval=20 * FINE + 1)
+    fine_t, fine = simulate(_problem(knots[-1][:2]), traj, fine_cfg)
+    assert np.allclose(fine[_on_grid(fine_t)], dense, rtol=0, atol=1e-9)
+    return Swing(t, tau, np.array(knots), dense_t, dense, fine_t, fine)
 
 
 def _traj(t, knots, tau) -> Trajectory:
@@ -113,6 +125,17 @@ def _interior(s: Swing) -> np.ndarray:
     return ~np.isin(np.round(s.dense_t, 12), np.round(s.t, 12))
 
 
+def _on_grid(fine_t: np.ndarray) -> np.ndarray:
+    """Which fine samples are the verifier's grid samples."""
+    return np.arange(len(fine_t)) % (20 * FINE + 1) % FINE == 0
+
+
+def _between(s: Swing) -> np.ndarray:
+    """Fine samples strictly between two grid samples, at least a quarter step from both."""
+    phase = np.arange(len(s.fine_t)) % (20 * FINE + 1) % FINE
+    return (phase >= FINE // 4) & (phase <= FINE - FINE // 4)
+
+
 def test_loose_limits_pass_and_report_fields(swing):
     report = verify(_problem(_goal(swing)), _swing_traj(swing))
     assert report.feasible, report.reason
@@ -130,7 +153,10 @@ def test_loose_limits_pass_and_report_fields(swing):
         "joint_limit_gap",
         "goal_q_error",
         "goal_qd_error",
+        "proved",
+        "subdivisions",
     }
+    assert d["proved"] is True and d["subdivisions"] >= 0
     assert d["t_f"] == pytest.approx(3 * DURATION)
     # No circles, body, joint limits or tool limit: those fields are None, not made-up numbers.
     assert d["circle_gap"] is None and d["body_gap"] is None
@@ -143,8 +169,7 @@ def test_loose_limits_pass_and_report_fields(swing):
 def test_verifier_ignores_the_files_states(swing):
     # The verifier simulates from the problem's start; states written in the file are not trusted.
     traj = _swing_traj(swing)
-    traj.q = traj.q * 0 + np.asarray(START)
-    traj.qd = traj.qd * 0
+    traj = replace(traj, q=traj.q * 0 + np.asarray(START), qd=traj.qd * 0)
     assert verify(_problem(_goal(swing)), traj).feasible
 
 
@@ -159,11 +184,15 @@ def test_speed_bulge_between_knots_is_rejected(swing):
     report = verify(problem, _swing_traj(swing))
     assert not report.feasible
     assert report.reason.startswith("joint speed") and ";" not in report.reason
-    assert report.speed_ratio == pytest.approx(between / limit, rel=1e-6)
+    # The worst over the grid and the samples the proof added: at least the grid's, at
+    # most the true peak.
+    true_peak = np.abs(swing.fine[:, 2]).max()
+    assert between / limit <= report.speed_ratio <= true_peak / limit * (1 + 1e-9)
 
 
 def test_speed_tolerance_is_relative_1e_3(swing):
-    peak = np.abs(swing.dense[:, 2]).max()
+    # The true peak: the grid's misses it by about 1e-3 relative here.
+    peak = np.abs(swing.fine[:, 2]).max()
     inside = _problem(_goal(swing), _arm_dict(velocity_limit=[peak / (1 + 0.5 * SPEED_RTOL), 20]))
     outside = _problem(_goal(swing), _arm_dict(velocity_limit=[peak / (1 + 2 * SPEED_RTOL), 20]))
     assert verify(inside, _swing_traj(swing)).feasible
@@ -182,10 +211,11 @@ def test_torque_tolerance_is_relative_1e_6(swing):
 def test_tool_speed_limit(swing):
     from armtraj.arm import tool_velocity_np
 
-    v = tool_velocity_np(hera_arm(), swing.dense[:, :2], swing.dense[:, 2:])
+    v = tool_velocity_np(hera_arm(), swing.fine[:, :2], swing.fine[:, 2:])
     peak = float(np.linalg.norm(v, axis=-1).max())
     ok = verify(_problem(_goal(swing), tool_speed_limit=peak * 1.01), _swing_traj(swing))
-    assert ok.feasible and ok.tool_speed_ratio == pytest.approx(1 / 1.01, rel=1e-6)
+    assert ok.feasible and ok.tool_speed_ratio == pytest.approx(1 / 1.01, rel=1e-4)
+    assert ok.tool_speed_ratio <= 1 / 1.01 * (1 + 1e-9)
     report = verify(_problem(_goal(swing), tool_speed_limit=peak * 0.99), _swing_traj(swing))
     assert not report.feasible and report.reason.startswith("tool speed")
 
@@ -199,16 +229,18 @@ def test_joint_limit_crossed_between_knots_is_rejected(swing):
     arm = _arm_dict(joint_limits=[[lo, 3.0], [-3.0, 3.0]])
     report = verify(_problem(_goal(swing), arm), _swing_traj(swing))
     assert not report.feasible and report.reason.startswith("joint limit")
-    assert report.joint_limit_gap == pytest.approx(between - lo, abs=1e-9)
+    true_min = swing.fine[:, 0].min()
+    assert true_min - lo - 1e-9 <= report.joint_limit_gap <= between - lo
 
 
 def test_circle_swept_through_between_knots_is_rejected(swing):
     arm = hera_arm()
-    tool = joint_positions_np(arm, swing.dense[:, :2])[:, -1]
-    # Centre the circle on the tool where it is farthest from every knot pose.
+    tool = joint_positions_np(arm, swing.fine[:, :2])[:, -1]
+    # Centre the circle on the tool where it is farthest from every knot pose, at an
+    # instant between grid samples too (the grid's own samples pass through it anyway).
     points = np.concatenate([tool, np.zeros((len(tool), 1))], axis=1)
     dist = circle_gaps(arm, swing.knots[:, :2], points).min(axis=(0, 1))
-    dist[~_interior(swing)] = 0
+    dist[~_between(swing)] = 0
     k = int(np.argmax(dist))
     r = 0.5 * dist[k]
     circle = np.array([[*tool[k], r]])
@@ -216,7 +248,7 @@ def test_circle_swept_through_between_knots_is_rejected(swing):
     problem = _problem(_goal(swing), circles=circle.tolist())
     report = verify(problem, _swing_traj(swing))
     assert not report.feasible and report.reason.startswith("circle penetration")
-    assert report.circle_gap == pytest.approx(-r, abs=1e-9)  # the tool passes its centre
+    assert -r - 1e-9 <= report.circle_gap < -0.5 * r  # the tool passes its centre
 
 
 def test_body_touched_between_knots_is_rejected(swing):
@@ -282,6 +314,10 @@ def test_config_enforces_design_minimums():
         VerifyConfig(rtol=1e-6)
     with pytest.raises(ValueError, match="points_per_interval"):
         VerifyConfig(points_per_interval=5)
+    with pytest.raises(ValueError, match="max_depth"):
+        VerifyConfig(max_depth=-1)
+    with pytest.raises(ValueError, match="max_subdivisions"):
+        VerifyConfig(max_subdivisions=-1)
 
 
 def test_solved_trajectory_passes():
@@ -321,3 +357,317 @@ def test_profile_bound_over_a_span_is_an_upper_bound_and_tight():
         assert bd - true_max < 0.002
     assert body.max_height_between(np.array([lo]), np.array([hi]))[0] == body.max_height()
     assert body.max_height() >= body.height(np.linspace(lo, hi, 10001)).max()
+
+
+# --------------------------------------------------------------------------------------
+# Between the grid's samples: what only the proof can catch. Each case is built so that
+# every grid sample passes and the truth (the fine simulation) does not, and each has a
+# twin that truly passes, which the proof must accept.
+
+
+def _grid_poses(s: Swing) -> np.ndarray:
+    return s.dense[:, :2]
+
+
+def _tiny_circle_between_samples(s: Swing, radius: float) -> np.ndarray:
+    """A circle of ``radius`` centred on the tool at the instant between grid samples where
+    every grid pose is farthest from it."""
+    arm = hera_arm()
+    tool = joint_positions_np(arm, s.fine[:, :2])[:, -1]
+    mid = np.flatnonzero(np.arange(len(s.fine_t)) % (20 * FINE + 1) % FINE == FINE // 2)
+    points = np.concatenate([tool[mid], np.zeros((len(mid), 1))], axis=1)
+    clear = circle_gaps(arm, _grid_poses(s), points).min(axis=(0, 1))
+    k = mid[int(np.argmax(clear))]
+    return np.array([[*tool[k], radius]])
+
+
+def test_tiny_circle_between_grid_samples_is_rejected(swing):
+    arm = hera_arm()
+    circle = _tiny_circle_between_samples(swing, 3e-4)
+    # Construction: every grid sample clears it, the tool passes through its centre.
+    assert circle_gaps(arm, _grid_poses(swing), circle).min() > 1e-4
+    assert circle_gaps(arm, swing.fine[:, :2], circle).min() < -2.9e-4
+    problem = _problem(_goal(swing), circles=circle.tolist())
+    report = verify(problem, _swing_traj(swing))
+    assert not report.feasible and report.reason.startswith("circle penetration")
+    assert report.circle_gap < 0 and report.subdivisions > 0
+    # Checking the grid only (the old verifier) accepts it.
+    grid_only = verify(problem, _swing_traj(swing), VerifyConfig(prove_between=False))
+    assert grid_only.feasible and not grid_only.proved and grid_only.circle_gap > 1e-4
+    # The twin without the circle is proved.
+    twin = verify(_problem(_goal(swing)), _swing_traj(swing))
+    assert twin.feasible and twin.proved, twin.reason
+
+
+def test_circle_just_clear_of_the_path_between_samples_is_accepted(swing):
+    # Beside the path, 0.5 mm off it at the instant of the tiny circle, with a radius the
+    # truth clears by 0.1 mm (the fine grid's own error is below 0.04 mm): the grid's
+    # 10 ms steps cannot show that, the proof must subdivide to.
+    arm = hera_arm()
+    centre = _tiny_circle_between_samples(swing, 3e-4)[0, :2]
+    tool = joint_positions_np(arm, swing.fine[:, :2])[:, -1]
+    k = int(np.argmin(np.linalg.norm(tool - centre, axis=1)))
+    v = tool[k + 1] - tool[k - 1]
+    normal = np.array([-v[1], v[0]]) / np.linalg.norm(v)
+    for sign in (1.0, -1.0):  # the side of the path that link 2 does not sweep
+        beside = centre + sign * 5e-4 * normal
+        dist = circle_gaps(arm, swing.fine[:, :2], np.array([[*beside, 0.0]])).min()
+        if dist > 4e-4:
+            break
+    circle = np.array([[*beside, dist - 1e-4]])
+    report = verify(_problem(_goal(swing), circles=circle.tolist()), _swing_traj(swing))
+    assert report.feasible and report.proved, report.reason
+    assert report.subdivisions > 0
+    assert report.circle_gap >= 1e-4 - 1e-9  # no sample closer than the fine grid's closest
+
+
+def _shelf_between_samples(s: Swing, above: float):
+    """A narrow flat body (0.2 mm wide) under the tool at the instant between grid samples
+    where the grid poses are farthest above it; its top ``above`` metres over the tool."""
+    arm = hera_arm()
+    tool = joint_positions_np(arm, s.fine[:, :2])[:, -1]
+    mid = np.flatnonzero(np.arange(len(s.fine_t)) % (20 * FINE + 1) % FINE == FINE // 2)
+    best = None
+    for k in mid[:: max(1, len(mid) // 60)]:
+        x, y = tool[k]
+        shelf = Body(poly=(float(y + above),), x_range=(float(x - 1e-4), float(x + 1e-4)))
+        margin = body_gaps(arm, _grid_poses(s), shelf).min()
+        if best is None or margin > best[0]:
+            best = (margin, shelf)
+    return best
+
+
+def test_body_bump_between_grid_samples_is_rejected(swing):
+    arm = hera_arm()
+    margin, shelf = _shelf_between_samples(swing, 2e-4)
+    assert margin > 0  # construction: every grid pose clears it
+    assert body_gaps(arm, swing.fine[:, :2], shelf).min() < -1.9e-4  # the truth does not
+    body = {"poly": list(shelf.poly), "x_range": list(shelf.x_range)}
+    report = verify(_problem(_goal(swing), body=body), _swing_traj(swing))
+    assert not report.feasible and report.reason.startswith("body penetration")
+    assert verify(
+        _problem(_goal(swing), body=body), _swing_traj(swing), VerifyConfig(prove_between=False)
+    ).feasible  # the grid alone misses it
+    # The twin: the same bump lowered until the truth clears it by 0.2 mm.
+    floor = Body(poly=(0.0,), x_range=shelf.x_range)
+    lowest = body_gaps(arm, swing.fine[:, :2], floor).min()  # the arm's lowest y over it
+    twin = {"poly": [float(lowest - 2e-4)], "x_range": list(shelf.x_range)}
+    report = verify(_problem(_goal(swing), body=twin), _swing_traj(swing))
+    assert report.feasible and report.proved, report.reason
+
+
+def test_body_ramp_under_the_tools_chord_between_grid_samples_is_rejected(swing):
+    # A sloped profile along the chord of the tool's path between two grid samples, just
+    # below it: the link is over the profile's range at both samples and clear of it, and
+    # bulges below it in between (the proof's bound on the vertical gap's rate, slope
+    # included, is what catches it).
+    arm = hera_arm()
+    tool = joint_positions_np(arm, swing.fine[:, :2])[:, -1]
+    best = None
+    for k in range(3):
+        for j in range(20):
+            i0 = k * (20 * FINE + 1) + FINE * j
+            a, b, path = tool[i0], tool[i0 + FINE], tool[i0 : i0 + FINE + 1]
+            slope = (b[1] - a[1]) / (b[0] - a[0])
+            bulge = (path[:, 1] - (a[1] + slope * (path[:, 0] - a[0]))).min()
+            ramp = Body(
+                poly=(float(slope), float(a[1] - slope * a[0] + 0.5 * bulge)),
+                x_range=(float(min(a[0], b[0])), float(max(a[0], b[0]))),
+            )
+            margin = body_gaps(arm, _grid_poses(swing), ramp).min()
+            if best is None or margin > best[0]:
+                best = (margin, ramp)
+    margin, ramp = best
+    assert margin > 2e-4  # construction: every grid pose clears it
+    assert body_gaps(arm, swing.fine[:, :2], ramp).min() < -2e-4  # the truth does not
+    assert abs(ramp.poly[0]) > 5  # steep: the slope's share of the bound matters
+    body = {"poly": list(ramp.poly), "x_range": list(ramp.x_range)}
+    report = verify(_problem(_goal(swing), body=body), _swing_traj(swing))
+    assert not report.feasible and report.reason.startswith("body penetration")
+    twin = {"poly": [ramp.poly[0], ramp.poly[1] - 2 * margin - 2e-4], "x_range": body["x_range"]}
+    assert body_gaps(arm, swing.fine[:, :2], Body(tuple(twin["poly"]), ramp.x_range)).min() > 1e-4
+    report = verify(_problem(_goal(swing), body=twin), _swing_traj(swing))
+    assert report.feasible and report.proved, report.reason
+
+
+def test_joint_limit_touched_only_between_grid_samples_is_rejected(swing):
+    q1 = swing.fine[:, 0]
+    grid_min, true_min = swing.dense[:, 0].min(), q1.min()
+    assert grid_min - true_min > 1e-6  # construction: the dip's bottom is between samples
+    lo = 0.5 * (grid_min + true_min)
+    arm = _arm_dict(joint_limits=[[lo, 3.0], [-3.0, 3.0]])
+    report = verify(_problem(_goal(swing), arm), _swing_traj(swing))
+    assert not report.feasible and report.reason.startswith("joint limit")
+    assert verify(
+        _problem(_goal(swing), arm), _swing_traj(swing), VerifyConfig(prove_between=False)
+    ).feasible
+    twin = _arm_dict(joint_limits=[[true_min - 1e-6, 3.0], [-3.0, 3.0]])
+    report = verify(_problem(_goal(swing), twin), _swing_traj(swing))
+    assert report.feasible and report.proved, report.reason
+
+
+def test_speed_over_the_limit_only_between_grid_samples_is_rejected(swing):
+    qd1 = np.abs(swing.fine[:, 2])
+    grid_max, true_max = np.abs(swing.dense[:, 2]).max(), qd1.max()
+    assert true_max > grid_max * (1 + 1e-4)  # construction: the peak is between samples
+    # Within tolerance at every grid sample, beyond it at the peak.
+    limit = float(np.sqrt(grid_max * true_max)) / (1 + SPEED_RTOL)
+    problem = _problem(_goal(swing), _arm_dict(velocity_limit=[limit, 20.0]))
+    report = verify(problem, _swing_traj(swing))
+    assert not report.feasible and report.reason.startswith("joint speed")
+    assert report.speed_ratio > 1 + SPEED_RTOL
+    assert verify(problem, _swing_traj(swing), VerifyConfig(prove_between=False)).feasible
+    twin_limit = true_max * (1 + 1e-5) / (1 + SPEED_RTOL)
+    twin = _problem(_goal(swing), _arm_dict(velocity_limit=[twin_limit, 20.0]))
+    report = verify(twin, _swing_traj(swing))
+    assert report.feasible and report.proved, report.reason
+
+
+def test_what_cannot_be_proved_is_not_feasible(swing):
+    # Without subdivision (max_depth 0) the grid's 10 ms steps settle neither the tiny
+    # circle nor a smaller one at the same place: both are reported unproved, never
+    # feasible; with subdivision, both are decided (a sample lands inside).
+    arm = hera_arm()
+    tiny = _tiny_circle_between_samples(swing, 3e-4)
+    tool_gap = circle_gaps(arm, swing.fine[:, :2], np.array([[*tiny[0, :2], 0.0]])).min()
+    near = tiny.copy()
+    near[0, 2] = 1e-4
+    shallow = VerifyConfig(max_depth=0)
+    for circle in (tiny, near):
+        problem = _problem(_goal(swing), circles=circle.tolist())
+        report = verify(problem, _swing_traj(swing), shallow)
+        assert not report.feasible and not report.proved and report.subdivisions == 0
+        assert report.reason.startswith("not proved between samples: circle clearance")
+        assert report.circle_gap > 0  # every sample clears it: only the proof is missing
+        deep = verify(problem, _swing_traj(swing))
+        assert deep.proved and not deep.feasible  # decided: a sample inside the circle
+        assert deep.reason.startswith("circle penetration")
+    assert tool_gap < 1e-4
+    # The obstacle-free twin needs no subdivision, so the shallow proof suffices.
+    twin = verify(_problem(_goal(swing)), _swing_traj(swing), shallow)
+    assert twin.feasible and twin.proved and twin.subdivisions == 0
+    # A subdivision budget that runs out is reported likewise.
+    report = verify(
+        _problem(_goal(swing), circles=tiny.tolist()),
+        _swing_traj(swing),
+        VerifyConfig(max_subdivisions=0),
+    )
+    assert not report.feasible and not report.proved
+    assert "not proved between samples" in report.reason
+
+
+def test_foreign_trajectory_with_only_the_required_keys_verifies(swing):
+    ours = _swing_traj(swing)
+    foreign = {
+        "schema": "armtraj.trajectory/1",
+        "t": ours.t.tolist(),
+        "q": ours.q.tolist(),
+        "qd": ours.qd.tolist(),
+        "tau": ours.tau.tolist(),
+    }
+    traj = Trajectory(t=foreign["t"], q=foreign["q"], qd=foreign["qd"], tau=foreign["tau"])
+    problem = _problem(_goal(swing), circles=[[0.1, 0.3, 0.01]])
+    report = verify(problem, traj)
+    assert report.feasible and report.proved, report.reason
+    assert report == verify(problem, ours)  # metadata plays no part
+
+
+def test_three_link_arm_is_proved_and_checked_between_samples():
+    from armtraj.arm import planar3_arm
+
+    arm = planar3_arm()
+    arm_d = arm.to_dict()
+    arm_d.update(torque_limit=[0.3, 0.3, 0.1], velocity_limit=[10.0, 10.0, 10.0])
+    start = (2.356, 0.0, 0.0)
+    tau = np.array([[0.12, 0.05, 0.01], [-0.1, -0.04, -0.012]])
+    t = np.array([0.0, 0.15, 0.3])
+    traj = Trajectory(t=t, q=np.zeros((3, 3)), qd=np.zeros((3, 3)), tau=tau)
+    base = {
+        "schema": "armtraj.problem/1",
+        "arm": arm_d,
+        "start": list(start),
+        "goal": list(start),
+        "circles": [],
+        "body": None,
+        "clearance": 0.0,
+    }
+    free = verify(Problem.from_dict(base), traj)
+    assert free.proved and free.reason.startswith("goal")  # not rest to rest: only the goal
+    fine_t, fine = simulate(
+        Problem.from_dict(base), traj, VerifyConfig(points_per_interval=20 * FINE + 1)
+    )
+    tool = joint_positions_np(Problem.from_dict(base).arm, fine[:, :3])[:, -1]
+    k = (20 * FINE + 1) + 7 * FINE + FINE // 2  # interval 2, between grid samples 7 and 8
+    circle = [[float(tool[k, 0]), float(tool[k, 1]), 3e-4]]
+    problem = Problem.from_dict({**base, "circles": circle})
+    grid_t, grid = simulate(problem, traj)
+    assert circle_gaps(problem.arm, grid[:, :3], np.array(circle)).min() > 1e-4
+    report = verify(problem, traj)
+    assert "circle penetration" in report.reason
+
+
+def test_random_circles_near_the_path_agree_with_the_truth(swing):
+    # Circles centred near the tool's path between samples, radii around the distance to
+    # it: whenever the fine simulation sees a penetration deeper than its own resolution,
+    # the verifier must reject; where the truth is clear by a margin, it should accept.
+    arm = hera_arm()
+    rng = np.random.default_rng(3)
+    tool = joint_positions_np(arm, swing.fine[:, :2])[:, -1]
+    inside = np.flatnonzero(_between(swing))
+    missed = checked = 0
+    for _ in range(16):
+        k = rng.choice(inside)
+        centre = tool[k] + rng.normal(0.0, 4e-4, 2)
+        dist = circle_gaps(arm, swing.fine[:, :2], np.array([[*centre, 0.0]])).min()
+        r = max(dist * rng.uniform(0.6, 1.4), 5e-5)
+        circles = np.array([[*centre, r]])
+        truth = circle_gaps(arm, swing.fine[:, :2], circles).min()
+        try:
+            problem = _problem(_goal(swing), circles=circles.tolist())
+        except InputError:  # the circle covers the start or the goal pose
+            continue
+        report = verify(problem, _swing_traj(swing))
+        checked += 1
+        if truth < -3e-5:
+            assert not report.feasible, (centre, r, truth)
+        elif truth > 3e-5:
+            missed += not report.feasible
+    assert missed == 0 and checked >= 8
+
+
+def test_body_edge_gaps_match_sampling():
+    # The profile continued flat past its range ends, as the proof measures it for poses
+    # near a range end: the exact minimum over the links against dense sampling.
+    from armtraj.arm import MOUNT_RADIUS
+    from armtraj.geometry import body_edge_gaps, hera_body
+
+    arm, body = hera_arm(), hera_body()
+    lo, hi = body.x_range
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-np.pi, np.pi, (300, 2))
+    margin = rng.uniform(0.0, 0.05, (300, 2))
+    got = body_edge_gaps(arm, q, body, margin)
+    p = joint_positions_np(arm, q)
+    s = np.linspace(0.0, 1.0, 4001)[:, None]
+    level = body.height(np.array([lo, hi]))
+    checked = 0
+    for i in range(300):
+        for link in range(2):
+            a, b = p[i, link], p[i, link + 1]
+            if link == 0:
+                a = b / arm.lengths[0] * MOUNT_RADIUS
+            pts = a + s * (b - a)
+            x, y = pts[:, 0], pts[:, 1]
+            m = margin[i, link]
+            left = (x >= lo - m) & (x <= lo)
+            right = (x >= hi) & (x <= hi + m)
+            want = min(
+                (y[left] - level[0]).min() if left.any() else np.inf,
+                (y[right] - level[1]).min() if right.any() else np.inf,
+            )
+            if np.isinf(want):  # no sample in the bands (the exact value may see a sliver)
+                continue
+            checked += 1
+            assert got[i, link] <= want + 1e-12
+            assert got[i, link] >= want - 1e-4  # within the sampling's resolution
+    assert checked > 30
