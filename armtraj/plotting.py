@@ -12,18 +12,19 @@ from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
 
 
-def _pyplot():
-    import matplotlib
+def pyplot():
+    """matplotlib's ``pyplot`` on the Agg backend (files, no display), imported on first use."""
+    import matplotlib  # heavy: matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # heavy: matplotlib
 
     return plt
 
 
 def draw_scene(ax, problem: Problem, *, goal: bool = True) -> None:
     """Body profile, circles (with their clearance) and the goal pose on ``ax``."""
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle  # heavy: matplotlib
 
     reach = sum(problem.arm.lengths)
     if problem.body is not None:
@@ -70,7 +71,7 @@ def draw_arm_path(ax, problem: Problem, traj: Trajectory, snapshots: int = 9, co
 
 def plot_trajectory(problem: Problem, traj: Trajectory, path: str | Path, title: str = "") -> Path:
     """Paper Fig. 4: (a) the arm over its path, (b) angles, speeds and torques with limits."""
-    plt = _pyplot()
+    plt = pyplot()
     fig = plt.figure(figsize=(12, 5.5), layout="constrained")
     grid = fig.add_gridspec(3, 2, width_ratios=[1.15, 1])
     ax = fig.add_subplot(grid[:, 0])
@@ -112,7 +113,7 @@ def plot_paths(
     problem: Problem, trajs: Sequence[tuple[str, Trajectory]], path: str | Path, title: str = ""
 ) -> Path:
     """Several methods' tool paths over one task's obstacles."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4.5), layout="constrained")
     draw_scene(ax, problem)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]

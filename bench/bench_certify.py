@@ -21,6 +21,7 @@ import time
 from collections import Counter
 
 import numpy as np
+from scipy import ndimage
 
 from armtraj.check.certificate import proves_disconnected
 from armtraj.datagen.dataset import load_record
@@ -32,8 +33,6 @@ def sampled_connected(problem, cells: int) -> bool:
     """Start and goal connected on a cells x cells map of pose centres with clearance >= 0
     (neighbours and corners, the map tiled 3 x 3 for the periodic angles): not a proof either
     way, an independent witness against the certificate."""
-    from scipy import ndimage
-
     angles = -np.pi + (np.arange(cells) + 0.5) * 2 * np.pi / cells
     poses = np.stack(np.meshgrid(angles, angles, indexing="ij"), -1).reshape(-1, 2)
     free = pose_clearance(problem.arm, poses, problem.circles_array, problem.body) >= 0
@@ -49,6 +48,7 @@ def sampled_connected(problem, cells: int) -> bool:
 
 
 def fresh_draws(name: str, seed: int, n: int, cells: int) -> None:
+    """Certify fresh draws and cross-check every proof against the sampled map; print counts."""
     tasks = get_distribution(name).samples(seed, n)
     proved, times, contradicted = 0, [], []
     for k, problem in enumerate(tasks):
@@ -72,6 +72,7 @@ def fresh_draws(name: str, seed: int, n: int, cells: int) -> None:
 
 
 def main() -> None:
+    """The certificate on every task of a dataset, or on fresh draws (see the module)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     source = ap.add_mutually_exclusive_group(required=True)
     source.add_argument("--data", help="a dataset folder (armtraj datagen)")

@@ -25,11 +25,14 @@ import tempfile
 import time
 from pathlib import Path
 
+from armtraj.datagen.distributions import get_distribution
+from armtraj.datagen.job import RunOptions, run_job
+from armtraj.datagen.records import JobConfig
+from armtraj.io import dumps, write_json
+
 
 def child(args: argparse.Namespace) -> None:
     """One job in this process; prints one JSON line of timings and peak memory."""
-    from armtraj.datagen import JobConfig, RunOptions, get_distribution, run_job
-
     dist = get_distribution(args.distribution)
     job = JobConfig.create(dist.to_dict(), args.seed, args.n, args.starts, 60.0, args.shard_size)
     done: list[float] = []
@@ -46,7 +49,7 @@ def child(args: argparse.Namespace) -> None:
     half = len(done) // 2
     steady = (len(done) - half) / (done[-1] - done[half - 1]) if half >= 1 else float("nan")
     print(
-        json.dumps(
+        dumps(
             {
                 "workers": args.workers,
                 "n": args.n,
@@ -63,6 +66,7 @@ def child(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace, workers: int, n: int) -> dict:
+    """One job in a fresh subprocess (its peak memory is its own); its JSON line."""
     cmd = [
         sys.executable,
         __file__,
@@ -87,6 +91,7 @@ def run(args: argparse.Namespace, workers: int, n: int) -> dict:
 
 
 def main() -> None:
+    """Run the configurations and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--distribution", default="hera-reach")
     parser.add_argument(
@@ -144,19 +149,16 @@ def main() -> None:
         f"(worker {one['worker_peak_mb'] / small['worker_peak_mb']:.3f}x); must not grow with N"
     )
     if args.json:
-        Path(args.json).write_text(
-            json.dumps(
-                {
-                    "one": one,
-                    "two": two,
-                    "small": small,
-                    "speedup": speedup,
-                    "driver_memory_ratio": growth,
-                    "load": [load0, load1],
-                },
-                indent=2,
-            )
-            + "\n"
+        write_json(
+            args.json,
+            {
+                "one": one,
+                "two": two,
+                "small": small,
+                "speedup": speedup,
+                "driver_memory_ratio": growth,
+                "load": [load0, load1],
+            },
         )
 
 

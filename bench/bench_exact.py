@@ -13,7 +13,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 from collections import Counter
@@ -23,6 +22,7 @@ import numpy as np
 
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
+from armtraj.io import write_json
 from armtraj.ocp.exact import solve
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.ocp.transcription import ocp_for
@@ -43,6 +43,7 @@ class BenchConfig:
 
 
 def run(cfg: BenchConfig) -> dict:
+    """Solve and verify every task; medians, percentiles, status counts and build times."""
     dist = get_distribution(cfg.distribution)
     problems = dist.samples(cfg.seed, cfg.n)
     # Build each structure's OCP once up front (solve reuses the cached one), timed apart.
@@ -77,6 +78,7 @@ def run(cfg: BenchConfig) -> dict:
 
 
 def main() -> None:
+    """Run the benchmark and print its summary."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
@@ -96,8 +98,7 @@ def main() -> None:
     )
     print(f"  one-off OCP build per circle count (s): {res['build_s']}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(res, f, indent=2)
+        write_json(args.json, res)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from armtraj.train.loop import prepare
 
 
 def main() -> None:
+    """Represent and warm-start from every candidate parameterisation; print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
     ap.add_argument("--n", type=int, default=20, help="tasks for the refinement test")

@@ -17,7 +17,6 @@ and count), which saves solving them twice. Medians and ratios come from this on
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import dataclass
@@ -27,6 +26,8 @@ import numpy as np
 
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
+from armtraj.eval.results import read_rows
+from armtraj.io import write_json
 from armtraj.ocp.exact import solve
 from armtraj.ocp.structure import Structure
 from armtraj.planner.pipeline import MODES, Planner, PlannerConfig
@@ -37,17 +38,19 @@ REJECTION_REASONS = ("speed", "circle", "body", "goal", "torque", "diverged")
 ANSWERS = ("candidate", "rescue", "certificate", "fallback", "none")
 
 
-def answered_by(traj) -> str:
-    if traj.extra.get("fallback"):
+def answered_by(info: dict) -> str:
+    """Who answered, from a planned trajectory's file keys (``Trajectory.to_dict()``)."""
+    if info.get("fallback"):
         return "fallback"
-    if traj.method == "certificate":
+    if info["method"] == "certificate":
         return "certificate"
-    if "rescued" in traj.extra:
+    if "rescued" in info:
         return "rescue"
-    return "candidate" if traj.status == "ok" else "none"
+    return "candidate" if info["status"] == "ok" else "none"
 
 
 def pct(values, q) -> float:
+    """Percentile ``q`` of the finite values (NaN if none)."""
     values = [v for v in values if v is not None and np.isfinite(v)]
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -56,8 +59,7 @@ def reference_from_eval(folder: Path, ids: list[str], wait_s: float = 0) -> list
     """Verified exact-multistart t_f per task id from an eval run's results.jsonl (waiting up
     to ``wait_s`` for an eval still running)."""
     found = {}
-    for line in (folder / "results.jsonl").read_text().splitlines():
-        row = json.loads(line)
+    for row in read_rows(folder):
         if row["method"] == "exact-multistart":
             found[row["task"]] = row["t_f"] if row["feasible"] else None
     missing = [i for i in ids if i not in found]
@@ -102,6 +104,7 @@ def loop_against_batch(planner, tasks, mode: str, repeats: int) -> tuple[float, 
 
 
 def main() -> None:
+    """Time every mode on the same tasks against the exact solver; print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--seed", type=int, default=7, help="task seed (the shipped model's data: 1)")
@@ -144,14 +147,15 @@ def main() -> None:
             began = time.perf_counter()
             traj = shipped.plan(p, mode)
             lat.append(time.perf_counter() - began)
-            fb = bool(traj.extra.get("fallback"))
+            info = traj.to_dict()  # the planner's record under its file keys
+            fb = bool(info.get("fallback"))
             if not fb:
-                stages.append(traj.extra.get("stages", {}))
+                stages.append(info.get("stages", {}))
             ok = traj.status == "ok" and verify(p, traj).feasible
             outcomes.append((ok, fb, traj.t_f))
-            answers.append(answered_by(traj))
+            answers.append(answered_by(info))
             # the first candidate's check: kept where a rescue, certificate or fallback followed
-            first = traj.extra.get("rescued", traj.extra).get("rejected") or traj.extra
+            first = info.get("rescued", info).get("rejected") or info
             check = first.get("check")
             if check and not check.get("feasible"):
                 viol.append(check.get("reason", ""))
@@ -249,9 +253,8 @@ def main() -> None:
             f"(solved tasks) {r['answered_by_solvable']}"
         )
     if args.json:
-        with open(args.json, "w") as f:
-            summary = {"cold_median_s": cold_median, "rows": rows, "n": len(tasks)}
-            json.dump({**summary, "solvable": len(solvable)}, f, indent=2)
+        summary = {"cold_median_s": cold_median, "rows": rows, "n": len(tasks)}
+        write_json(args.json, {**summary, "solvable": len(solvable)})
 
 
 if __name__ == "__main__":

@@ -13,44 +13,43 @@ tasks with fresh 31-bit seeds at index 0, and its held-out evaluation uses anoth
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from armtraj.check.verifier import verify
+from armtraj.datagen.distributions import get_distribution
+from armtraj.envs.baselines import EnvConfig, Policy, load_policy, rollout
+from armtraj.io import append_jsonl, dumps, read_jsonl, write_json
+from armtraj.ocp.exact import solve
+
 
 def _exact_rows(dist, name: str, seed: int, n: int, starts: int, cache: Path) -> dict[int, dict]:
-    from armtraj.check.verifier import verify
-    from armtraj.ocp.exact import solve
-
     rows: dict[int, dict] = {}
     if cache.exists():
-        for line in cache.read_text().splitlines():
-            row = json.loads(line)
+        for row in read_jsonl(cache):
             if (row["distribution"], row["seed"], row["starts"]) == (name, seed, starts):
                 rows[row["index"]] = row
     cache.parent.mkdir(parents=True, exist_ok=True)
-    with cache.open("a") as f:
-        for i in range(n):
-            if i in rows:
-                continue
-            problem = dist.sample(seed, i)
-            traj = solve(problem, starts=starts)
-            feasible = traj.status == "ok" and verify(problem, traj).feasible
-            row = {
-                "distribution": name,
-                "seed": seed,
-                "starts": starts,
-                "index": i,
-                "status": traj.status,
-                "feasible": feasible,
-                "t_f": traj.t_f if feasible else None,
-                "solve_time_s": traj.solve_time_s,
-            }
-            f.write(json.dumps(row) + "\n")
-            f.flush()
-            rows[i] = row
+    for i in range(n):
+        if i in rows:
+            continue
+        problem = dist.sample(seed, i)
+        traj = solve(problem, starts=starts)
+        feasible = traj.status == "ok" and verify(problem, traj).feasible
+        row = {
+            "distribution": name,
+            "seed": seed,
+            "starts": starts,
+            "index": i,
+            "status": traj.status,
+            "feasible": feasible,
+            "t_f": traj.t_f if feasible else None,
+            "solve_time_s": traj.solve_time_s,
+        }
+        append_jsonl(cache, row)
+        rows[i] = row
     return rows
 
 
@@ -65,6 +64,7 @@ class PDReference:
         self.v, self.dt, self.gain = np.asarray(velocity_limit), dt, gain
 
     def predict(self, obs: np.ndarray, deterministic: bool = True):
+        """The action for ``obs`` and no state, as an SB3 model's ``predict`` returns."""
         n = len(self.v)
         error, speed = obs[3 * n : 4 * n], obs[n : 2 * n]
         wanted = np.clip(self.gain * error / self.dt / self.v, -0.9, 0.9)
@@ -72,6 +72,7 @@ class PDReference:
 
 
 def main() -> None:
+    """Solve (or reuse) the exact results, roll the policy out, print and write the report."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", help="run folder of `armtraj rl train`, or `pd` (reference)")
     parser.add_argument("--distribution", default="hera-reach")
@@ -83,21 +84,16 @@ def main() -> None:
     parser.add_argument("--out", help="JSON report to write")
     args = parser.parse_args()
 
-    import torch
-
-    from armtraj.datagen.distributions import get_distribution
+    import torch  # heavy: torch
 
     torch.set_num_threads(1)
     dist = get_distribution(args.distribution)
     exact = _exact_rows(dist, dist.name, args.seed, args.n, args.starts, Path(args.exact_cache))
     if args.exact_only:
-        print(json.dumps({"exact_feasible": sum(r["feasible"] for r in exact.values())}))
+        print(dumps({"exact_feasible": sum(r["feasible"] for r in exact.values())}))
         return
     if not args.model:
         parser.error("--model is required unless --exact-only")
-
-    from armtraj.check.verifier import verify
-    from armtraj.envs.baselines import EnvConfig, Policy, load_policy, rollout
 
     if args.model == "pd":
         env = EnvConfig(action_mode="acceleration")
@@ -160,10 +156,9 @@ def main() -> None:
         "median_final_q_error_rad": float(np.median([r["final_q_error"] for r in rows])),
         "median_final_qd_error_rad_s": float(np.median([r["final_qd_error"] for r in rows])),
     }
-    print(json.dumps(summary, indent=2))
+    print(dumps(summary, indent=2))
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps({**summary, "tasks": rows}, indent=2) + "\n")
+        write_json(args.out, {**summary, "tasks": rows})
 
 
 if __name__ == "__main__":

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -40,8 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from armtraj.check.verifier import verify
+from armtraj.check.verifier import simulate, verify
 from armtraj.geometry import body_gaps, circle_gaps, pose_clearance
+from armtraj.io import append_jsonl, dumps, read_jsonl
 from armtraj.ocp.exact import solve
 from armtraj.paper import PAPER_CASES, load_case
 from armtraj.problem import Problem
@@ -61,9 +61,11 @@ class Outcome:
     solve_time_s: float  #: wall time of the solve
 
     def active(self, clearance: float) -> list[bool]:
+        """Per circle: whether the motion comes within the clearance (the circle binds)."""
         return [g < clearance + ACTIVE_TOL for g in self.circle_gaps]
 
     def body_active(self, clearance: float) -> bool:
+        """Whether the motion comes within the clearance of the body (it binds)."""
         return self.body_gap < clearance + ACTIVE_TOL
 
 
@@ -85,8 +87,6 @@ def problem_with(case: int, circles: list[list[float]]) -> Problem:
 
 def evaluate(problem: Problem, starts: int) -> Outcome:
     """Solve, verify and measure the gaps to every obstacle along the verified motion."""
-    from armtraj.check.verifier import simulate
-
     traj = solve(problem, starts=starts)
     if traj.status != "ok":
         return Outcome(math.nan, False, (), math.nan, traj.solve_time_s)
@@ -126,13 +126,14 @@ def _candidates(args: argparse.Namespace, fixed: list[list[float]]) -> list[list
 
 
 def cmd_scan(args: argparse.Namespace) -> None:
+    """Solve every candidate circle not yet in ``--out`` (JSON lines, resumable)."""
     fixed = [list(c) for c in args.fixed]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     done = set()
     if out.exists():
-        done = {json.dumps(json.loads(line)["circle"]) for line in out.read_text().splitlines()}
-    todo = [c for c in _candidates(args, fixed) if json.dumps(c) not in done]
+        done = {tuple(row["circle"]) for row in read_jsonl(out)}
+    todo = [c for c in _candidates(args, fixed) if tuple(c) not in done]
     print(f"case {args.case}: {len(todo)} candidates to solve ({len(done)} done)", flush=True)
     for c in todo:
         problem = problem_with(args.case, [*fixed, c])
@@ -145,9 +146,8 @@ def cmd_scan(args: argparse.Namespace) -> None:
             "body_gap": res.body_gap,
             "solve_time_s": round(res.solve_time_s, 3),
         }
-        with out.open("a") as f:
-            f.write(json.dumps(row) + "\n")
-        print(json.dumps(row), flush=True)
+        append_jsonl(out, row)
+        print(dumps(row), flush=True)
 
 
 def cmd_refine(args: argparse.Namespace) -> None:
@@ -162,7 +162,7 @@ def cmd_refine(args: argparse.Namespace) -> None:
         c = [round(rho * math.cos(ang), 5), round(rho * math.sin(ang), 5), r]
         res = evaluate(problem_with(args.case, [*fixed, c]), args.starts)
         print(
-            json.dumps(
+            dumps(
                 {
                     "circle": c,
                     "t_f": res.t_f,
@@ -181,6 +181,7 @@ def cmd_refine(args: argparse.Namespace) -> None:
 
 
 def cmd_check(args: argparse.Namespace) -> None:
+    """Each shipped case: t_f against the paper's, and which obstacles are active."""
     for case in sorted(PAPER_CASES):
         problem = load_case(case)
         res = evaluate(problem, args.starts)
@@ -194,7 +195,7 @@ def cmd_check(args: argparse.Namespace) -> None:
         no_body = evaluate(Problem.from_dict(d), args.starts).t_f
         paper = PAPER_CASES[case].paper_t_f
         print(
-            json.dumps(
+            dumps(
                 {
                     "case": case,
                     "t_f": round(res.t_f, 5),
@@ -215,6 +216,7 @@ def cmd_check(args: argparse.Namespace) -> None:
 
 
 def cmd_cspace(args: argparse.Namespace) -> None:
+    """Print a character map of the joint space: free, blocked by circles or by the body."""
     problem = problem_with(args.case, [list(c) for c in args.circle])
     q1s = np.linspace(*args.q1, 71)
     q2s = np.linspace(args.q2[1], args.q2[0], 37)  # q2 decreasing down the rows
@@ -246,6 +248,7 @@ def cmd_cspace(args: argparse.Namespace) -> None:
 
 
 def main() -> None:
+    """The subcommands: scan, refine, check, cspace."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("scan")

@@ -6,18 +6,18 @@ with the training dataset).
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from armtraj._exports import lazy_exports
 
 _EXPORTS = {
     "TaskDistribution": "armtraj.datagen.distributions",
     "get_distribution": "armtraj.datagen.distributions",
     "JobConfig": "armtraj.datagen.records",
+    "TaskSolver": "armtraj.datagen.records",
     "RunOptions": "armtraj.datagen.job",
     "run_job": "armtraj.datagen.job",
     "summary": "armtraj.datagen.job",
     "check_store": "armtraj.datagen.store",
-    "TrajectoryDataset": "armtraj.datagen.dataset",
+    "TrajectoryDataset": "armtraj.datagen.torch_dataset",
     "SplitConfig": "armtraj.datagen.dataset",
     "split_of": "armtraj.datagen.dataset",
     "load_arrays": "armtraj.datagen.dataset",
@@ -25,9 +25,4 @@ _EXPORTS = {
 }
 
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'armtraj.datagen' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -3,7 +3,9 @@
 Both take task indices in order and yield finished records in completion order. Both guard
 every task with a wall-time limit (``JobConfig.guard_s``) on top of the solver's own CPU limit:
 a task past it is recorded as ``failed`` and its worker is killed (local) or its Ray task is
-cancelled. A worker that dies is replaced and its task retried.
+cancelled. A worker that dies is replaced and its task retried. Each worker process builds its
+solver once, with the factory ``task_solver`` names (`records.load_task_solver`; default
+`records.TaskSolver`).
 """
 
 from __future__ import annotations
@@ -13,13 +15,17 @@ import contextlib
 import functools
 import json
 import logging
+import multiprocessing as mp
 import os
 import sys
 import time
 from collections.abc import Callable, Iterator
+from multiprocessing.connection import wait
 from typing import Any
 
-from armtraj.datagen.records import FAULT_ENV, JobConfig, failed_record
+from armtraj.datagen.records import JobConfig, failed_record, load_task_solver
+from armtraj.errors import InputError
+from armtraj.io import dumps
 
 #: Thread settings for workers: one solve per core, and BLAS results independent of threading.
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -51,14 +57,13 @@ def time_limit_message(job: JobConfig) -> str:
 
 
 def died_message() -> str:
+    """The message of a task whose worker died on every attempt."""
     return f"worker died {MAX_ATTEMPTS} times"
 
 
-def _worker_main(conn: Any, job_dict: dict) -> None:
+def _worker_main(conn: Any, job_dict: dict, task_solver: str | None) -> None:
     """Local worker process: builds its solver once, then solves indices until told to stop."""
-    from armtraj.datagen.records import JobConfig, TaskSolver
-
-    solver = TaskSolver(JobConfig.from_dict(job_dict))
+    solver = load_task_solver(task_solver)(JobConfig.from_dict(job_dict))
     while True:
         try:
             index = conn.recv()
@@ -72,10 +77,12 @@ def _worker_main(conn: Any, job_dict: dict) -> None:
 class _Slot:
     """One worker process and the task it is on."""
 
-    def __init__(self, ctx: Any, job: JobConfig):
+    def __init__(self, ctx: Any, job: JobConfig, task_solver: str | None):
         parent, child = ctx.Pipe()
         self.conn = parent
-        self.proc = ctx.Process(target=_worker_main, args=(child, job.to_dict()), daemon=True)
+        self.proc = ctx.Process(
+            target=_worker_main, args=(child, job.to_dict(), task_solver), daemon=True
+        )
         with _environ(THREAD_ENV):  # a spawned child reads them as it loads numpy and CasADi
             self.proc.start()
         child.close()
@@ -83,26 +90,29 @@ class _Slot:
         self.since = 0.0
 
     def give(self, index: int) -> None:
+        """Send task ``index`` to the worker and start its guard clock."""
         self.index, self.since = index, time.monotonic()
         self.conn.send(index)
 
     def kill(self) -> None:
+        """Stop the worker at once (it may be hanging in native code)."""
         self.proc.kill()
         self.proc.join(timeout=10)
         self.conn.close()
 
 
 def run_local(
-    job: JobConfig, indices: list[int], workers: int, may_submit: MaySubmit
+    job: JobConfig,
+    indices: list[int],
+    workers: int,
+    may_submit: MaySubmit,
+    task_solver: str | None = None,
 ) -> Iterator[dict]:
     """Solve ``indices`` on ``workers`` spawned processes; yield records as they finish."""
-    import multiprocessing as mp
-    from multiprocessing.connection import wait
-
     ctx = mp.get_context("spawn")  # no fork: CasADi and the parent's threads stay out
     todo = collections.deque(indices)
     attempts: collections.Counter[int] = collections.Counter()
-    slots = [_Slot(ctx, job) for _ in range(min(workers, len(indices)))]
+    slots = [_Slot(ctx, job, task_solver) for _ in range(min(workers, len(indices)))]
     try:
         while todo or any(s.index is not None for s in slots):
             for slot in slots:
@@ -129,7 +139,7 @@ def run_local(
                     # the worker died mid-task: retry it on a fresh worker, a few times
                     code = slot.proc.exitcode
                     slot.kill()
-                    slots[i] = _Slot(ctx, job)
+                    slots[i] = _Slot(ctx, job, task_solver)
                     attempts[index] += 1
                     if attempts[index] < MAX_ATTEMPTS:
                         todo.appendleft(index)
@@ -140,7 +150,7 @@ def run_local(
                         )
                 elif time.monotonic() - slot.since > job.guard_s:
                     slot.kill()
-                    slots[i] = _Slot(ctx, job)
+                    slots[i] = _Slot(ctx, job, task_solver)
                     yield failed_record(job, index, time_limit_message(job), job.guard_s)
     finally:
         for slot in slots:
@@ -154,16 +164,14 @@ def run_local(
 
 
 @functools.lru_cache(maxsize=4)
-def _solver_for(job_json: str) -> Any:
-    """One TaskSolver per job and process (Ray reuses worker processes), like ``ocp_for``."""
-    from armtraj.datagen.records import JobConfig, TaskSolver
-
-    return TaskSolver(JobConfig.from_dict(json.loads(job_json)))
+def _solver_for(job_json: str, task_solver: str | None) -> Any:
+    """One solver per job and process (Ray reuses worker processes), like ``ocp_for``."""
+    return load_task_solver(task_solver)(JobConfig.from_dict(json.loads(job_json)))
 
 
-def _ray_record(job_json: str, index: int) -> dict:
+def _ray_record(job_json: str, task_solver: str | None, index: int) -> dict:
     """Ray task: the solver and its OCP are built once per worker process, then reused."""
-    return _solver_for(job_json).record(index)
+    return _solver_for(job_json, task_solver).record(index)
 
 
 def run_ray(
@@ -172,18 +180,18 @@ def run_ray(
     workers: int,
     may_submit: MaySubmit,
     address: str | None = None,
+    task_solver: str | None = None,
 ) -> Iterator[dict]:
-    """Solve ``indices`` as Ray tasks, retried on worker failure; yield records as they finish."""
-    try:
-        import ray
-    except ModuleNotFoundError:
-        from armtraj.cli.app import InputError
+    """Solve ``indices`` as Ray tasks, retried on worker failure; yield records as they finish.
 
+    A local Ray started here passes this process's environment on to its workers.
+    """
+    try:
+        import ray  # heavy: ray (the optional extra armtraj[cluster])
+    except ModuleNotFoundError:
         raise InputError("--backend ray needs Ray: pip install 'armtraj[cluster]'") from None
 
     env = dict(THREAD_ENV)
-    if os.environ.get(FAULT_ENV):
-        env[FAULT_ENV] = os.environ[FAULT_ENV]
     started_here = not ray.is_initialized()
     if started_here:
         kwargs: dict[str, Any] = {"runtime_env": {"env_vars": env}, "log_to_driver": False}
@@ -194,7 +202,7 @@ def run_ray(
                 num_cpus=workers, include_dashboard=False, logging_level=logging.ERROR, **kwargs
             )
     remote = ray.remote(num_cpus=1, max_retries=MAX_ATTEMPTS - 1)(_ray_record)
-    job_json = json.dumps(job.to_dict(), sort_keys=True)
+    job_json = dumps(job.to_dict(), canonical=True)
     capacity = max(1, int(ray.cluster_resources().get("CPU", workers)))
     todo = collections.deque(indices)
     inflight: dict[Any, tuple[int, float]] = {}
@@ -202,7 +210,7 @@ def run_ray(
         while todo or inflight:
             while todo and len(inflight) < capacity and may_submit(todo[0]):
                 index = todo.popleft()
-                inflight[remote.remote(job_json, index)] = (index, time.monotonic())
+                inflight[remote.remote(job_json, task_solver, index)] = (index, time.monotonic())
             if not inflight:
                 time.sleep(0.05)
                 continue

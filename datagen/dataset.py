@@ -1,8 +1,8 @@
-"""Reading a dataset for training: deterministic splits, a lazy PyTorch Dataset, numpy arrays.
+"""Reading a dataset: deterministic splits, the index of a selection, numpy arrays, records.
 
-Nothing here loads the whole store: the index (a few small arrays per shard) is read once,
-records are read shard by shard when asked for, and a small cache keeps the last shards
-decoded so sequential and shuffled-within-shard access stay cheap.
+Nothing here loads the whole store: the index (a few small arrays per shard) is read once and
+records are read shard by shard. The PyTorch ``Dataset`` over the same selection is
+`armtraj.datagen.torch_dataset.TrajectoryDataset` (this module does not import PyTorch).
 
 Example::
 
@@ -16,18 +16,20 @@ Example::
 from __future__ import annotations
 
 import hashlib
-from collections import OrderedDict
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from torch.utils.data import Dataset
 
 from armtraj.datagen import store
 from armtraj.datagen.records import STATUS_CODES, JobConfig
+from armtraj.problem import Problem
+from armtraj.trajectory import SCHEMA as TRAJECTORY_SCHEMA
+from armtraj.trajectory import Trajectory
 
+#: Split names (`split_of`).
 SPLITS = ("train", "val", "test")
 #: Fields of every item and of ``load_arrays``; circles are NaN-padded to the distribution's
 #: maximum count, ``circle_mask`` marks the real ones.
@@ -45,7 +47,8 @@ FIELDS = (
     "status",
     "feasible",
 )
-_STORED = (
+#: The stored arrays the fields come from (``n_circles`` gives ``circle_mask``).
+STORED = (
     "index",
     "start",
     "goal",
@@ -118,87 +121,8 @@ class DatasetIndex:
         self.rows = rows
 
     def __len__(self) -> int:
+        """Number of selected records."""
         return len(self.rows)
-
-
-class _ShardCache:
-    """The last few shards' arrays, decoded."""
-
-    def __init__(self, root: Path, size: int = 2):
-        self.root, self.size = root, size
-        self.data: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
-
-    def get(self, shard: int) -> dict[str, np.ndarray]:
-        if shard in self.data:
-            self.data.move_to_end(shard)
-            return self.data[shard]
-        arrays = store.read_shard(self.root, shard, _STORED)
-        self.data[shard] = arrays
-        if len(self.data) > self.size:
-            self.data.popitem(last=False)
-        return arrays
-
-
-def _row(arrays: dict[str, np.ndarray], row: int) -> dict[str, Any]:
-    k = int(arrays["n_circles"][row])
-    mask = np.zeros(arrays["circles"].shape[1], bool)
-    mask[:k] = True
-    out = {name: arrays[name][row] for name in _STORED if name != "n_circles"}
-    out["circle_mask"] = mask
-    return out
-
-
-def _selection(root: Path, split: str | None, solved_only: bool, splits: SplitConfig | None):
-    return DatasetIndex(root, split, solved_only=solved_only, splits=splits)
-
-
-class TrajectoryDataset(Dataset):
-    """Map-style PyTorch ``Dataset`` over a store, lazy: records are read shard by shard.
-
-    Items are dicts of tensors: ``index`` (int64), ``start``, ``goal`` (n), ``circles``
-    (C_max x 3, NaN where masked), ``circle_mask`` (C_max, bool), ``t_f`` (scalar), ``t``
-    (N+1), ``q``, ``qd`` (N+1 x n), ``tau`` (N x n, piecewise constant), ``status`` (int8:
-    0 ok, 1 infeasible, 2 failed), ``feasible`` (bool). Unsolved records (``solved_only=False``)
-    carry NaN trajectories. Safe with ``DataLoader(num_workers>0)``: each worker opens its
-    own shards.
-    """
-
-    def __init__(
-        self,
-        root: str | Path,
-        split: str | None = "train",
-        *,
-        solved_only: bool = True,
-        splits: SplitConfig | None = None,
-        dtype: Any = None,
-    ):
-        self.root = Path(root)
-        self.index = _selection(self.root, split, solved_only, splits)
-        self.dtype = dtype
-        self._cache: _ShardCache | None = None
-
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def __getitem__(self, i: int) -> dict[str, Any]:
-        if not -len(self) <= i < len(self):
-            raise IndexError(f"index {i} out of range for {len(self)} records")
-        if self._cache is None:
-            self._cache = _ShardCache(self.root)
-        shard, row = self.index.rows[i]
-        item = _row(self._cache.get(shard), row)
-        out = {}
-        for name, value in item.items():
-            tensor = torch.as_tensor(np.asarray(value))
-            if self.dtype is not None and tensor.is_floating_point():
-                tensor = tensor.to(self.dtype)
-            out[name] = tensor
-        return out
-
-    def __getstate__(self) -> dict[str, Any]:  # DataLoader workers: no decoded shards pickled
-        state = dict(self.__dict__)
-        state["_cache"] = None
-        return state
 
 
 def load_arrays(
@@ -214,18 +138,18 @@ def load_arrays(
     status ``ok`` that the verifier passed are returned.
     """
     root = Path(root)
-    selection = _selection(root, split, solved_only, splits)
+    selection = DatasetIndex(root, split, solved_only=solved_only, splits=splits)
     job = selection.job
     cols: dict[str, list[np.ndarray]] = {name: [] for name in FIELDS}
     by_shard: dict[int, list[int]] = {}
     for shard, row in selection.rows:
         by_shard.setdefault(shard, []).append(row)
     for shard, rows in by_shard.items():
-        arrays = store.read_shard(root, shard, _STORED)
+        arrays = store.read_shard(root, shard, STORED)
         idx = np.asarray(rows)
         k = arrays["n_circles"][idx]
         cols["circle_mask"].append(np.arange(arrays["circles"].shape[1])[None, :] < k[:, None])
-        for name in _STORED:
+        for name in STORED:
             if name != "n_circles":
                 cols[name].append(arrays[name][idx])
     n, c, big_n = job.n_joints, job.max_circles, job.intervals
@@ -246,13 +170,10 @@ def load_arrays(
     return {name: np.concatenate(parts) if parts else empty[name] for name, parts in cols.items()}
 
 
-def load_record(root: str | Path, index: int) -> tuple[Any, Any, dict[str, Any]]:
+def load_record(
+    root: str | Path, index: int
+) -> tuple[Problem | None, Trajectory | None, dict[str, Any]]:
     """Record ``index`` as ``(Problem, Trajectory or None, info)`` for plots and evaluation."""
-    import json
-
-    from armtraj.problem import Problem
-    from armtraj.trajectory import Trajectory
-
     root = Path(root)
     job = JobConfig.from_dict(store.read_meta(root)["config"])
     if not 0 <= index < job.n:
@@ -263,14 +184,14 @@ def load_record(root: str | Path, index: int) -> tuple[Any, Any, dict[str, Any]]
     problem = Problem.from_dict(info["task"]) if info["task"] else None
     traj = None
     if bool(data["has_traj"][row]):
-        traj = Trajectory(
-            data["t"][row],
-            data["q"][row],
-            data["qd"][row],
-            data["tau"][row],
-            status=info["status"],
-            method="exact",
-            iterations=info["iterations"],
-            extra={"message": info["message"]},
+        traj = Trajectory.from_dict(  # the record as a trajectory file would hold it
+            {
+                "schema": TRAJECTORY_SCHEMA,
+                **{k: data[k][row] for k in ("t", "q", "qd", "tau")},
+                "status": info["status"],
+                "method": "exact",
+                "iterations": info["iterations"],
+                "message": info["message"],
+            }
         )
     return problem, traj, info

@@ -14,10 +14,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from armtraj.arm import REST_POSES
+from armtraj.errors import InputError
 from armtraj.geometry import circle_gaps, pose_clearance
-from armtraj.problem import InputError, Problem, _number, _vector, parse_arm, parse_body
+from armtraj.io import jsonable
+from armtraj.problem import Problem, _number, _vector, parse_arm, parse_body
 
 #: Redraws of one circle before it is dropped (DESIGN.md).
 CIRCLE_TRIES = 100
@@ -67,12 +70,14 @@ class TaskDistribution:
             raise InputError("clearance and min_move: must not be negative")
 
     def to_dict(self) -> dict:
+        """The distribution as JSON values (tuples as lists): what a distribution file holds."""
         d = asdict(self)
         d.pop("_arm_cache")
-        return json.loads(json.dumps(d))  # tuples to lists
+        return jsonable(d)
 
     @classmethod
     def from_dict(cls, d: dict) -> TaskDistribution:
+        """A distribution from a file's mapping; every field is checked like a problem file's."""
         if not isinstance(d, dict):
             raise InputError("distribution: expected a mapping")
         known = {f for f in cls.__dataclass_fields__ if not f.startswith("_")}
@@ -157,6 +162,7 @@ class TaskDistribution:
         )
 
     def samples(self, seed: int, n: int, offset: int = 0) -> list[Problem]:
+        """Draws ``offset .. offset + n - 1`` of ``seed``."""
         return [self.sample(seed, offset + i) for i in range(n)]
 
 
@@ -167,13 +173,16 @@ def _pair(value: Any, name: str) -> tuple[float, float]:
 
 
 def hera_reach() -> TaskDistribution:
+    """`hera-reach` (DESIGN.md): the HERA preset from its rest pose to random goals, 0-3 circles."""
     return TaskDistribution(name="hera-reach", start=REST_POSES["hera"])
 
 
 def hera_anystart() -> TaskDistribution:
+    """`hera-anystart`: `hera-reach` with the start drawn like the goal."""
     return TaskDistribution(name="hera-anystart", start=None)
 
 
+#: The built-in distributions by name.
 BUILTIN = {"hera-reach": hera_reach, "hera-anystart": hera_anystart}
 
 
@@ -189,12 +198,7 @@ def get_distribution(name_or_path: str | Path) -> TaskDistribution:
         )
     text = path.read_text()
     try:
-        if path.suffix in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text)
-        else:
-            data = json.loads(text)
+        data = yaml.safe_load(text) if path.suffix in (".yaml", ".yml") else json.loads(text)
     except Exception as err:  # noqa: BLE001 - any parse error is bad input
         raise InputError(f"distribution file {path}: cannot parse ({err})") from None
     if isinstance(data, dict):

@@ -7,6 +7,7 @@ functions of (config, index), so the result equals an uninterrupted run record f
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -14,8 +15,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from armtraj.datagen import store
-from armtraj.datagen.records import JobConfig, digest
+import numpy as np
+from tqdm import tqdm
+
+from armtraj.datagen import backends, store
+from armtraj.datagen.records import JobConfig, digest, load_task_solver
+from armtraj.io import jsonable
 
 
 @dataclass(frozen=True)
@@ -26,6 +31,9 @@ class RunOptions:
     backend: str = "local"  #: "local" (process pool) or "ray"
     address: str | None = None  #: address of a running Ray cluster; None starts a local one
     progress: str = "auto"  #: "bar" (tqdm), "log" (a line per shard), "none", "auto" (bar on a TTY)
+    #: the workers' solver factory, ``package.module:name`` (`records.load_task_solver`); None
+    #: is `records.TaskSolver`. It must give TaskSolver's records (the tests inject faults)
+    task_solver: str | None = None
 
     def __post_init__(self) -> None:
         if self.workers < 1:
@@ -36,6 +44,7 @@ class RunOptions:
             raise ValueError("address: only with backend 'ray'")
         if self.progress not in ("auto", "bar", "log", "none"):
             raise ValueError(f"progress: auto, bar, log or none, got {self.progress!r}")
+        load_task_solver(self.task_solver)  # a bad name fails here, not in every worker
 
 
 class _Progress:
@@ -49,16 +58,16 @@ class _Progress:
         self.solved = 0
         self.bar = None
         if mode == "bar":
-            from tqdm import tqdm
-
             self.bar = tqdm(total=job.n, initial=done, unit="task", desc="datagen", smoothing=0.05)
 
     def task(self) -> None:
+        """One more task finished."""
         self.solved += 1
         if self.bar is not None:
             self.bar.update(1)
 
     def shard(self, shard: int, entry: dict, committed: int) -> None:
+        """A shard was committed: its log line (log mode)."""
         if self.mode != "log":
             return
         elapsed = time.monotonic() - self.began
@@ -74,14 +83,13 @@ class _Progress:
         )
 
     def close(self) -> None:
+        """Close the bar, if any."""
         if self.bar is not None:
             self.bar.close()
 
 
 def scan(root: Path, job: JobConfig, meta: dict, *, log: bool = True) -> dict[str, dict]:
     """The valid shards already in the store (repairing the index); damaged ones removed."""
-    import shutil
-
     store.remove_stale_temporaries(root)
     valid: dict[str, dict] = {}
     for shard in range(job.n_shards):
@@ -97,9 +105,7 @@ def scan(root: Path, job: JobConfig, meta: dict, *, log: bool = True) -> dict[st
             shutil.rmtree(path)
             continue
         if entry is None:  # committed, but the writer died before the index was updated
-            import zarr
-
-            attrs = dict(zarr.open_group(str(path), mode="r").attrs)
+            attrs = store.shard_attrs(root, shard)
             entry = {k: attrs[k] for k in ("first", "count", "digest", "counts")}
         valid[name] = entry
     return valid
@@ -172,11 +178,11 @@ def _records(
 ) -> Iterator[dict]:
     if not indices:
         return iter(())
-    from armtraj.datagen import backends
-
     if options.backend == "ray":
-        return backends.run_ray(job, indices, options.workers, may_submit, options.address)
-    return backends.run_local(job, indices, options.workers, may_submit)
+        return backends.run_ray(
+            job, indices, options.workers, may_submit, options.address, options.task_solver
+        )
+    return backends.run_local(job, indices, options.workers, may_submit, options.task_solver)
 
 
 def _total_counts(index: dict[str, dict]) -> dict[str, int]:
@@ -194,10 +200,6 @@ def summary(root: str | Path) -> dict[str, Any]:
     it is equal for equal datasets and never just echoes the index. Missing or damaged shards
     are listed and left out of the statistics.
     """
-    import json
-
-    import numpy as np
-
     meta = store.read_meta(root)
     job = JobConfig.from_dict(meta["config"])
     hashes: list[str] = []
@@ -242,6 +244,6 @@ def summary(root: str | Path) -> dict[str, Any]:
         "digest": digest(hashes) if not problems and len(status) == job.n else None,
         "partial_digest": digest(hashes),
         "problems": problems,
-        "config": json.loads(json.dumps(meta["config"])),
+        "config": jsonable(meta["config"]),
         "versions": meta.get("versions", {}),
     }

@@ -8,6 +8,7 @@ import numpy as np
 
 from armtraj.datagen import store
 from armtraj.datagen.dataset import load_arrays, load_record
+from armtraj.plotting import draw_arm_path, draw_scene, pyplot
 
 _COLORS = {0: "tab:green", 1: "tab:red", 2: "tab:gray"}
 
@@ -17,9 +18,7 @@ def plot_dataset(root: str | Path, out: str | Path, *, examples: int = 4) -> Pat
 
     Examples are the first solved records in index order, so the figure is reproducible.
     """
-    from armtraj.plotting import _pyplot, draw_arm_path, draw_scene
-
-    plt = _pyplot()
+    plt = pyplot()
     root, out = Path(root), Path(out)
     store.read_meta(root)
     data = load_arrays(root, None, solved_only=False)

@@ -9,23 +9,26 @@ two runs of the same job give equal hashes record for record.
 from __future__ import annotations
 
 import hashlib
-import json
+import importlib
 import math
-import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
+
+from armtraj.check.verifier import verify
+from armtraj.datagen.distributions import TaskDistribution
+from armtraj.errors import InputError
+from armtraj.io import dumps, jsonable
+from armtraj.ocp.exact import solve
+from armtraj.ocp.structure import OCPConfig
 
 #: Status names and their integer codes in the store (order fixed by the schema).
 STATUS_CODES = {"ok": 0, "infeasible": 1, "failed": 2}
 #: Extra wall time (s) the worker guard allows beyond ``starts * time_limit``: OCP build, verify.
 GUARD_GRACE_S = 30.0
-#: Environment variable for fault injection in tests: ``crash-once:INDEX:MARKER`` makes the
-#: worker exit abruptly on INDEX unless MARKER exists (it creates it first), ``hang:INDEX``
-#: makes it sleep on INDEX. Unset in normal use.
-FAULT_ENV = "ARMTRAJ_DATAGEN_FAULT"
 
 
 @dataclass(frozen=True)
@@ -63,25 +66,27 @@ class JobConfig:
         shard_size: int = 64,
     ) -> JobConfig:
         """A config with the OCP settings resolved from the current ``OCPConfig`` defaults."""
-        from armtraj.ocp.structure import OCPConfig
-
         ocp = asdict(OCPConfig(max_cpu_time=float(time_limit)))
         return cls(
             distribution, int(seed), int(n), int(starts), float(time_limit), int(shard_size), ocp
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(asdict(self)))
+        """The config as JSON values (tuples as lists), as the store's metadata holds it."""
+        return jsonable(asdict(self))
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> JobConfig:
+        """The config of a `to_dict` mapping."""
         return cls(**d)
 
     @property
     def n_shards(self) -> int:
+        """Number of shards of ``shard_size`` records (the last one may be shorter)."""
         return -(-self.n // self.shard_size)
 
     def shard_range(self, shard: int) -> range:
+        """The task indices of ``shard``."""
         lo = shard * self.shard_size
         return range(lo, min(lo + self.shard_size, self.n))
 
@@ -92,24 +97,36 @@ class JobConfig:
 
     @property
     def n_joints(self) -> int:
+        """Joints of the distribution's arm."""
         return len(self.distribution["goal_ranges"])
 
     @property
     def max_circles(self) -> int:
+        """The most circles a task can have (the store's padded width)."""
         return int(self.distribution["circle_count"][1])
 
     @property
     def intervals(self) -> int:
+        """N, the OCP's constant-torque intervals."""
         return int(self.ocp["N"])
+
+
+class RecordSolver(Protocol):
+    """What a worker process holds: ``record(index)`` gives the record of task ``index``."""
+
+    def record(self, index: int) -> dict[str, Any]:
+        """The record of task ``index``; never raises for a solver or task failure."""
+        ...
+
+
+#: ``make(job) -> solver``: builds a worker process's solver of ``job``'s tasks once.
+SolverFactory = Callable[[JobConfig], RecordSolver]
 
 
 class TaskSolver:
     """Solves records of one job in one process; the OCP is built on first use and reused."""
 
     def __init__(self, job: JobConfig):
-        from armtraj.datagen.distributions import TaskDistribution
-        from armtraj.ocp.structure import OCPConfig
-
         self.job = job
         self.distribution = TaskDistribution.from_dict(job.distribution)
         # JSON turned any tuple field into a list; the OCP cache needs hashable configs
@@ -118,11 +135,6 @@ class TaskSolver:
 
     def record(self, index: int) -> dict[str, Any]:
         """The record of task ``index``; never raises for a solver or task failure."""
-        from armtraj.check.verifier import verify
-        from armtraj.ocp.exact import solve
-        from armtraj.problem import InputError
-
-        inject_fault(index)
         began = time.perf_counter()
         try:
             problem = self.distribution.sample(self.job.seed, index)
@@ -153,9 +165,6 @@ class TaskSolver:
 
 def failed_record(job: JobConfig, index: int, message: str, wall_time_s: float) -> dict[str, Any]:
     """A ``failed`` record for a task that produced no result (time limit, dead worker)."""
-    from armtraj.datagen.distributions import TaskDistribution
-    from armtraj.problem import InputError
-
     try:
         task = TaskDistribution.from_dict(job.distribution).sample(job.seed, index).to_dict()
     except InputError:
@@ -195,8 +204,14 @@ def deterministic_info(record: dict[str, Any]) -> dict[str, Any]:
 
 
 def canonical_json(value: Any) -> str:
-    """JSON with sorted keys and no NaN: the same value always gives the same text."""
-    return json.dumps(_finite(value), sort_keys=True, separators=(",", ":"))
+    """JSON with sorted keys and no spaces, non-finite numbers as null (`armtraj.io`): the same
+    value always gives the same text.
+
+    Records hash this text of their info, and the store keeps the text itself, so a record is
+    checked against what was written: datasets from armtraj 0.1, whose infinite numbers were
+    the strings ``"inf"`` and ``"-inf"``, read back and check exactly as they were written.
+    """
+    return dumps(value, canonical=True)
 
 
 def record_hash(info: dict[str, Any], arrays: dict[str, np.ndarray | None]) -> str:
@@ -218,30 +233,24 @@ def digest(hashes: list[str]) -> str:
     return h.hexdigest()
 
 
-def inject_fault(index: int) -> None:
-    """Test hook (see ``FAULT_ENV``): simulate a crashing or hanging worker on one task."""
-    spec = os.environ.get(FAULT_ENV)
-    if not spec:
-        return
-    kind, _, rest = spec.partition(":")
-    target, _, marker = rest.partition(":")
-    if not target.isdigit() or int(target) != index:
-        return
-    if kind == "crash-once" and marker and not os.path.exists(marker):
-        with open(marker, "w") as f:
-            f.write("crashed\n")
-        os._exit(17)
-    if kind == "hang":
-        time.sleep(10_000)
+def load_task_solver(spec: str | None = None) -> SolverFactory:
+    """The solver factory named by ``spec``, ``"package.module:name"`` (None: `TaskSolver`).
 
-
-def _finite(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
-    return value
+    Each worker process calls it once with the job's `JobConfig` and asks the result for
+    records. It must give the records `TaskSolver` gives (the dataset does not record which
+    factory made it): a wrapper for instrumentation, or, in the tests, one that crashes or
+    hangs on a chosen task (``tests/datagen_faults.py``).
+    """
+    if spec is None:
+        return TaskSolver
+    module_name, sep, attr = spec.partition(":")
+    if not (sep and module_name and attr):
+        raise InputError(f"task_solver: expected package.module:name, got {spec!r}")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise InputError(f"task_solver: cannot import {module_name!r} ({err})") from None
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise InputError(f"task_solver: {module_name!r} has no callable {attr!r}")
+    return factory

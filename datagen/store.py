@@ -18,15 +18,20 @@ it, so a truncated, corrupted or silently missing chunk is found and named.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import platform
 import shutil
 import uuid
 from pathlib import Path
 from typing import Any
 
+import casadi
 import numpy as np
+import zarr
 
+from armtraj import __version__
 from armtraj.datagen.records import (
     STATUS_CODES,
     JobConfig,
@@ -35,6 +40,8 @@ from armtraj.datagen.records import (
     digest,
     record_hash,
 )
+from armtraj.errors import InputError
+from armtraj.io import write_json
 
 SCHEMA = "armtraj.dataset/1"
 SHARDS = "shards"
@@ -43,15 +50,17 @@ INDEX_ARRAYS = ("index", "status", "feasible", "has_traj", "t_f")
 STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
 
 
-class StoreError(Exception):
-    """A directory that is not a dataset, or one made with another config."""
+class StoreError(InputError):
+    """A directory that is not a dataset, one made with another config, or one being written."""
 
 
 def shard_name(shard: int) -> str:
+    """The folder name of ``shard`` (``s00000``, ...)."""
     return f"s{shard:05d}"
 
 
 def shard_path(root: str | Path, shard: int) -> Path:
+    """The folder of ``shard`` in the store at ``root``."""
     return Path(root) / SHARDS / shard_name(shard)
 
 
@@ -74,23 +83,14 @@ def read_meta(root: str | Path) -> dict[str, Any]:
 
 def write_meta(root: str | Path, attrs: dict[str, Any]) -> None:
     """Replace the root group's attributes atomically (write aside, rename)."""
-    root = Path(root)
     doc = {"attributes": attrs, "zarr_format": 3, "node_type": "group"}
-    tmp = root / f".zarr.json.{uuid.uuid4().hex}.tmp"
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    os.replace(tmp, root / "zarr.json")
+    write_json(Path(root) / "zarr.json", doc, indent=1)
 
 
 def versions() -> dict[str, str]:
-    import platform
-
-    import casadi
-    import zarr
-
-    import armtraj
-
+    """Versions of what made the records, stored in the metadata."""
     return {
-        "armtraj": armtraj.__version__,
+        "armtraj": __version__,
         "casadi": casadi.__version__,
         "numpy": np.__version__,
         "zarr": zarr.__version__,
@@ -133,8 +133,6 @@ def lock(root: str | Path) -> Any:
 
     An flock dies with its process, so a job killed with kill -9 leaves no stale lock.
     """
-    import fcntl
-
     f = open(Path(root) / ".lock", "a+")  # noqa: SIM115 - held open until the job ends
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -161,8 +159,6 @@ def write_shard(root: str | Path, job: JobConfig, shard: int, records: list[dict
 
     Returns the shard's index entry ``{first, count, digest, counts}``.
     """
-    import zarr
-
     records = sorted(records, key=lambda r: r["index"])
     expected = list(job.shard_range(shard))
     if [r["index"] for r in records] != expected:
@@ -248,11 +244,14 @@ def _counts(status: np.ndarray) -> dict[str, int]:
 
 def read_shard(root: str | Path, shard: int, names: tuple[str, ...] | None = None) -> dict:
     """Arrays of one shard (all, or only ``names``); raises on unreadable data."""
-    import zarr
-
     group = zarr.open_group(str(shard_path(root, shard)), mode="r")
     keys = names or tuple(group.array_keys())
     return {k: group[k][...] for k in keys}
+
+
+def shard_attrs(root: str | Path, shard: int) -> dict[str, Any]:
+    """The attributes of one shard's group (its index entry, written with it)."""
+    return dict(zarr.open_group(str(shard_path(root, shard)), mode="r").attrs)
 
 
 def check_shard(root: str | Path, job: JobConfig, shard: int, entry: dict | None) -> str:

@@ -18,10 +18,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from armtraj.arm import Arm, joint_positions_np
+from armtraj.arm import Arm, joint_positions_np, tool_velocity_np
 from armtraj.check.tolerances import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL
+from armtraj.datagen.distributions import get_distribution
+from armtraj.errors import InputError
 from armtraj.geometry import body_gaps, circle_gaps
-from armtraj.problem import InputError, Problem
+from armtraj.plotting import draw_scene
+from armtraj.problem import Problem
 
 #: ``torque``: a * torque_limit; ``acceleration``: computed torque for qdd = a * v_limit / dt.
 ACTION_MODES = ("torque", "acceleration")
@@ -174,8 +177,6 @@ class ArmReachEnv(gym.Env):
         horizon_steps: int = 200,
         render_mode: str | None = None,
     ) -> None:
-        from armtraj.datagen.distributions import get_distribution
-
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: must be a positive number of seconds, got {dt}")
         if substeps < 1:
@@ -284,6 +285,7 @@ class ArmReachEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode: a task drawn from ``self.np_random``, or ``options["problem"]``."""
         super().reset(seed=seed)
         problem = (options or {}).get("problem")
         if problem is None:
@@ -308,6 +310,7 @@ class ArmReachEnv(gym.Env):
         return self._obs(), self._info("running")
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Hold the action's torque over one control period: Gymnasium's 5-tuple."""
         if self.problem is None:
             raise RuntimeError("ArmReachEnv.step: call reset() first")
         p, n, cfg = self.problem, self.n, self.reward_config
@@ -367,8 +370,6 @@ class ArmReachEnv(gym.Env):
             if np.any(q < lo) or np.any(q > hi):
                 return "joint_limit"
         if p.tool_speed_limit is not None:
-            from armtraj.arm import tool_velocity_np
-
             v = np.linalg.norm(tool_velocity_np(p.arm, q, qd), axis=-1)
             if np.max(v) > p.tool_speed_limit * (1 + SPEED_RTOL):
                 return "speed"
@@ -383,12 +384,11 @@ class ArmReachEnv(gym.Env):
     # --------------------------------------------------------------- rendering
 
     def render(self) -> np.ndarray | None:
+        """An RGB frame of the scene and the arm (``render_mode="rgb_array"``), else None."""
         if self.render_mode != "rgb_array" or self.problem is None:
             return None
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-
-        from armtraj.plotting import draw_scene
+        from matplotlib.backends.backend_agg import FigureCanvasAgg  # heavy: matplotlib
+        from matplotlib.figure import Figure  # heavy: matplotlib
 
         fig = Figure(figsize=(4, 3), dpi=80)
         canvas = FigureCanvasAgg(fig)
@@ -402,4 +402,5 @@ class ArmReachEnv(gym.Env):
         return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
     def close(self) -> None:
+        """Drop the built CasADi steppers."""
         self._steppers.clear()

@@ -8,19 +8,28 @@ A run folder holds ``config.yaml`` (the resolved configuration and the command),
 from __future__ import annotations
 
 import copy
-import json
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import yaml
+from tqdm import tqdm
 
-from armtraj.problem import InputError, Problem
+from armtraj.datagen.distributions import get_distribution
+from armtraj.envs import ENV_ID
+from armtraj.envs.arm_reach import ACTION_MODES, RewardConfig
+from armtraj.errors import InputError
+from armtraj.io import write_json
+from armtraj.problem import Problem
+from armtraj.trajectory import SCHEMA as TRAJECTORY_SCHEMA
 from armtraj.trajectory import Trajectory
 
+#: The stable-baselines3 algorithms a run can use.
 ALGOS = ("sac", "td3", "ppo")
 #: File names inside a run folder.
 CONFIG_FILE, FINAL_MODEL, BEST_MODEL = "config.yaml", "model.zip", "best_model.zip"
@@ -40,14 +49,10 @@ class EnvConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise InputError(f"env.dt: must be positive, got {self.dt}")
-        from armtraj.envs.arm_reach import ACTION_MODES
-
         if self.action_mode not in ACTION_MODES:
             raise InputError(f"env.action_mode: expected one of {ACTION_MODES}")
         if self.substeps < 1 or self.max_circles < 0 or self.max_episode_steps < 1:
             raise InputError("env: substeps >= 1, max_circles >= 0, max_episode_steps >= 1")
-        from armtraj.envs.arm_reach import RewardConfig
-
         try:
             RewardConfig(**self.reward)
         except (TypeError, ValueError) as err:
@@ -68,8 +73,11 @@ class EnvConfig:
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    """Training-loop settings (the ``train`` section)."""
+class RLTrainConfig:
+    """An RL run's training-loop settings (the ``train`` section of ``rl.yaml``).
+
+    Not `armtraj.train.loop.TrainConfig`, which configures the trajectory network's training.
+    """
 
     n_envs: int = 1  #: parallel environments
     eval_freq: int = 10_000  #: steps between evaluations
@@ -92,10 +100,6 @@ class TrainConfig:
 
 def default_config() -> dict[str, Any]:
     """The packaged ``rl.yaml``."""
-    from importlib.resources import files
-
-    import yaml
-
     return yaml.safe_load(files("armtraj.envs").joinpath("rl.yaml").read_text())
 
 
@@ -113,8 +117,6 @@ def resolve_config(
     config_file: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()
 ) -> dict[str, Any]:
     """Defaults, merged with a YAML file, then ``section.key=value`` overrides (YAML values)."""
-    import yaml
-
     cfg = default_config()
     if config_file is not None:
         path = Path(config_file)
@@ -140,12 +142,12 @@ def resolve_config(
             node = node.setdefault(part, {})
         node[parts[-1]] = yaml.safe_load(value)
     EnvConfig(**cfg["env"])
-    TrainConfig(**cfg["train"])
+    RLTrainConfig(**cfg["train"])
     return cfg
 
 
 def _algo_class(algo: str):
-    import stable_baselines3 as sb3
+    import stable_baselines3 as sb3  # heavy: stable-baselines3 (the optional extra armtraj[rl])
 
     return {"sac": sb3.SAC, "td3": sb3.TD3, "ppo": sb3.PPO}[algo]
 
@@ -153,7 +155,7 @@ def _algo_class(algo: str):
 def _algo_kwargs(algo: str, section: dict[str, Any], n_actions: int) -> dict[str, Any]:
     kwargs = dict(section)
     if algo == "td3":
-        from stable_baselines3.common.noise import NormalActionNoise
+        from stable_baselines3.common.noise import NormalActionNoise  # heavy: stable-baselines3
 
         std = float(kwargs.pop("action_noise_std", 0.1))
         kwargs["action_noise"] = NormalActionNoise(np.zeros(n_actions), std * np.ones(n_actions))
@@ -172,6 +174,7 @@ class FixedTasks(gym.Wrapper):
         self._i = 0
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset on the next fixed task (an explicit ``options["problem"]`` wins)."""
         options = dict(options or {})
         options.setdefault("problem", self._problems[self._i % len(self._problems)])
         self._i += 1
@@ -179,14 +182,12 @@ class FixedTasks(gym.Wrapper):
 
 
 def _callbacks(total: int, budget_s: float | None, start_steps: int):
-    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.callbacks import BaseCallback  # heavy: stable-baselines3
 
     class Progress(BaseCallback):
         """tqdm bar (SB3's own bar needs `rich`) and the wall-clock budget."""
 
         def _on_training_start(self) -> None:
-            from tqdm import tqdm
-
             self.began = time.monotonic()
             self.bar = tqdm(total=total, initial=start_steps, unit="step", mininterval=5.0)
 
@@ -228,22 +229,18 @@ def train(
     command: str = "",
 ) -> dict[str, Any]:
     """Train ``algo`` for ``steps`` environment steps into run folder ``out``; returns a summary."""
+    # heavy: torch and stable-baselines3 (the optional extra armtraj[rl])
     import torch
-    import yaml
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.utils import set_random_seed
-
-    import armtraj.envs  # noqa: F401 - registers the env
-    from armtraj.datagen.distributions import get_distribution
-    from armtraj.envs import ENV_ID
 
     if algo not in ALGOS:
         raise InputError(f"algo: expected one of {ALGOS}, got {algo!r}")
     if steps < 1:
         raise InputError(f"steps: must be at least 1, got {steps}")
     cfg = copy.deepcopy(config) if config is not None else resolve_config()
-    env_cfg, train_cfg = EnvConfig(**cfg["env"]), TrainConfig(**cfg["train"])
+    env_cfg, train_cfg = EnvConfig(**cfg["env"]), RLTrainConfig(**cfg["train"])
     dist = get_distribution(distribution)  # fails early on a bad name
     run = Path(out)
     run.mkdir(parents=True, exist_ok=True)
@@ -325,7 +322,7 @@ def train(
         summary["eval_mean_reward"] = data["results"].mean(axis=1).round(3).tolist()
         if "successes" in data and len(data["successes"]):
             summary["eval_success_rate"] = data["successes"].mean(axis=1).round(3).tolist()
-    (run / "train.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(run / "train.json", summary)
     venv.close()
     eval_env.close()
     return summary
@@ -345,8 +342,6 @@ class Policy:
 
 def load_policy(path: str | Path) -> Policy:
     """Load a run folder (best model if present, else final) or one of its zip files."""
-    import yaml
-
     path = Path(path)
     run = path if path.is_dir() else path.parent
     if run.name == "checkpoints":
@@ -375,9 +370,6 @@ def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> T
     says why); ``solve_time_s`` is the whole rollout's wall time (inference and simulation),
     ``extra`` has the per-step inference and wall times.
     """
-    import armtraj.envs  # noqa: F401 - registers the env
-    from armtraj.envs import ENV_ID
-
     if isinstance(policy_or_run_dir, (str, Path)):
         policy = load_policy(policy_or_run_dir)
     elif isinstance(policy_or_run_dir, Policy):
@@ -410,20 +402,21 @@ def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> T
         status, message = "failed", f"timeout: goal not reached in {steps} steps"
     else:
         status, message = "failed", f"episode ended by {outcome} at step {steps}"
-    return Trajectory(
-        t=np.arange(steps + 1) * policy.env.dt,
-        q=np.asarray(qs),
-        qd=np.asarray(qds),
-        tau=np.asarray(taus),
-        status=status,
-        method="rl",
-        solve_time_s=wall,
-        iterations=steps,
-        extra={
+    return Trajectory.from_dict(  # the rollout as its trajectory file holds it
+        {
+            "schema": TRAJECTORY_SCHEMA,
+            "t": np.arange(steps + 1) * policy.env.dt,
+            "q": np.asarray(qs),
+            "qd": np.asarray(qds),
+            "tau": np.asarray(taus),
+            "status": status,
+            "method": "rl",
+            "solve_time_s": wall,
+            "iterations": steps,
             "message": message,
             "outcome": "timeout" if truncated and outcome == "running" else outcome,
             "policy": policy.source,
             "inference_time_per_step_s": float(np.median(infer)),
             "wall_time_per_step_s": wall / max(steps, 1),
-        },
+        }
     )

@@ -5,8 +5,7 @@ Public names load lazily so that ``armtraj --help`` stays fast.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from armtraj._exports import lazy_exports
 
 _EXPORTS = {
     "EvalConfig": "armtraj.eval.runner",
@@ -21,9 +20,4 @@ _EXPORTS = {
 }
 
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'armtraj.eval' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

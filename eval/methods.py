@@ -2,8 +2,8 @@
 
 A method is a factory ``make(options) -> runner``: it does its one-off work (build a solver,
 load a checkpoint) and returns ``runner(problem) -> Trajectory``, the call whose wall time
-the evaluation measures. Factories import their heavy dependencies when called, so ``exact``
-works where the planner or the RL baselines are not installed.
+the evaluation measures. PyTorch (the planner's network) and stable-baselines3 (the RL
+baselines, an optional extra) load only when a factory that needs them is called.
 
 Besides the built-in names, ``--methods`` accepts ``NAME=package.module:factory`` (or just
 ``package.module:factory``) so that any planner with that signature can be evaluated the
@@ -13,11 +13,15 @@ same way.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from armtraj.envs.baselines import rollout
+from armtraj.ocp.exact import solve
+from armtraj.planner.pipeline import PlannerConfig, load_planner
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
 
@@ -40,26 +44,21 @@ class MethodOptions:
             raise ValueError(f"starts: must be at least 1, got {self.starts}")
 
     def to_dict(self) -> dict:
+        """The options as JSON values (the worker's job file, eval.json)."""
         return {"starts": self.starts, "model": self.model, "rl_model": self.rl_model}
 
 
 def _exact(options: MethodOptions) -> Runner:
-    from armtraj.ocp.exact import solve
-
     return lambda problem: solve(problem, starts=1)
 
 
 def _exact_multistart(options: MethodOptions) -> Runner:
-    from armtraj.ocp.exact import solve
-
     starts = options.starts
     return lambda problem: solve(problem, starts=starts)
 
 
 def _planner(mode: str) -> Factory:
     def make(options: MethodOptions) -> Runner:
-        from armtraj.planner.pipeline import PlannerConfig, load_planner
-
         # `raw` is the network alone: with the exact fallback it would only time the exact
         # solver, since a raw prediction does not meet the dynamics to the verifier's
         # tolerances. The other modes run as shipped, fallback included.
@@ -71,8 +70,6 @@ def _planner(mode: str) -> Factory:
 
 
 def _rl(options: MethodOptions) -> Runner:
-    from armtraj.envs.baselines import rollout
-
     run_dir = options.rl_model
     return lambda problem: rollout(run_dir, problem)
 
@@ -87,13 +84,8 @@ BUILTIN: dict[str, Factory] = {
     "rl": _rl,
 }
 
-#: Modules a built-in method needs, checked before anything runs (clear error, no traceback).
-_REQUIRES = {
-    "raw": "armtraj.planner.pipeline",
-    "project": "armtraj.planner.pipeline",
-    "refine": "armtraj.planner.pipeline",
-    "rl": "armtraj.envs.baselines",
-}
+#: Libraries a built-in method needs, checked before anything runs (clear error, no traceback).
+_REQUIRES = {"raw": "torch", "project": "torch", "refine": "torch", "rl": "stable_baselines3"}
 
 #: The method whose t_f is the reference in the report, when it was run.
 REFERENCE = "exact-multistart"
@@ -109,6 +101,7 @@ class MethodSpec:
     target: str  #: built-in name or ``module:factory``
 
     def factory(self) -> Factory:
+        """The method's factory: a built-in, or imported from ``module:factory``."""
         if self.target in BUILTIN:
             return BUILTIN[self.target]
         module_name, _, attr = self.target.partition(":")
@@ -122,6 +115,7 @@ class MethodSpec:
             raise ValueError(f"method {self.name}: {module_name!r} has no {attr!r}") from None
 
     def to_dict(self) -> dict:
+        """The spec as JSON values."""
         return {"name": self.name, "target": self.target}
 
 
@@ -165,8 +159,6 @@ def check_available(spec: MethodSpec, options: MethodOptions) -> None:
         raise ValueError(f"--model: {options.model} does not exist")
     module = _REQUIRES.get(spec.target)
     if module is not None:
-        import importlib.util
-
         try:
             found = importlib.util.find_spec(module) is not None
         except ModuleNotFoundError:

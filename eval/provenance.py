@@ -9,6 +9,8 @@ import subprocess
 from importlib import metadata
 from pathlib import Path
 
+import armtraj
+
 #: Distributions whose versions every report states.
 PACKAGES = ("armtraj", "casadi", "torch", "numpy", "scipy", "stable-baselines3")
 
@@ -31,8 +33,6 @@ def _cpu_model() -> str:
 
 
 def _git_revision() -> str | None:
-    import armtraj
-
     root = Path(armtraj.__file__).resolve().parents[1]
     try:
         rev = subprocess.run(

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import base64
 import html
-import json
-import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,15 +20,19 @@ import numpy as np
 from armtraj.eval.methods import BASELINE, REFERENCE
 from armtraj.eval.metrics import method_order, summarise
 from armtraj.eval.results import (
+    EVAL_FILE,
     problem_path,
     read_rows,
     read_runs,
     trajectory_path,
     with_gaps,
 )
+from armtraj.io import read_json, write_json
+from armtraj.paper import PAPER_CASES, case_path
+from armtraj.plotting import plot_paths, pyplot
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
 
-#: The paper's Table 2: (t_f in s, solve time in s) of cases 1-4 (MATLAB/PROPT).
-PAPER_TABLE2 = ((0.2282, 55.7482), (0.3562, 63.5554), (0.3275, 36.4543), (0.3144, 106.3900))
 #: Tasks drawn with every method's path.
 PATH_FIGURES = 4
 #: Infeasible pairs listed by name.
@@ -43,10 +45,12 @@ DASH = "–"
 
 
 def fmt_pct(x: float | None) -> str:
+    """A percentage with one decimal."""
     return DASH if x is None else f"{x:.1f}"
 
 
 def fmt_ms(seconds: float | None) -> str:
+    """Seconds as milliseconds, 4 significant digits."""
     if seconds is None:
         return DASH
     ms = seconds * 1e3
@@ -54,14 +58,17 @@ def fmt_ms(seconds: float | None) -> str:
 
 
 def fmt_speedup(x: float | None) -> str:
+    """A speed-up factor, ``12.3x``."""
     return DASH if x is None else f"{x:.4g}x"
 
 
 def fmt_gap(gap: float | None) -> str:
+    """A gap (a fraction) as percent with 3 decimals."""
     return DASH if gap is None else f"{gap * 100:.3f}"
 
 
 def fmt_s(seconds: float | None, digits: int = 4) -> str:
+    """Seconds with ``digits`` decimals."""
     return DASH if seconds is None else f"{seconds:.{digits}f}"
 
 
@@ -83,11 +90,14 @@ SUMMARY_COLUMNS = (
 
 
 def summary_cells(summary: Sequence[dict]) -> tuple[list[str], list[list[str]]]:
+    """Header and formatted rows of the summary table."""
     header = [c[0] for c in SUMMARY_COLUMNS]
     return header, [[fmt(row[key]) for _, key, fmt in SUMMARY_COLUMNS] for row in summary]
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A Markdown table (pipes in cells escaped)."""
+
     def line(cells: Sequence[str]) -> str:
         return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
 
@@ -104,6 +114,8 @@ def summary_markdown(summary: Sequence[dict]) -> str:
 
 @dataclass(frozen=True)
 class Block:
+    """One piece of the report, rendered to Markdown and to HTML alike."""
+
     kind: str  #: "h1", "h2", "p", "table", "image", "code"
     text: str = ""  #: heading, paragraph, caption or code
     header: tuple[str, ...] = ()
@@ -116,6 +128,7 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]], text: str = "")
 
 
 def render_markdown(blocks: Sequence[Block]) -> str:
+    """The report as Markdown, images as links to the PNG files."""
     parts = []
     for b in blocks:
         if b.kind == "h1":
@@ -165,6 +178,7 @@ def _td(cell: str) -> str:
 
 
 def render_html(blocks: Sequence[Block], folder: Path) -> str:
+    """The report as one self-contained HTML page (images embedded from ``folder``)."""
     parts = []
     title = next((b.text for b in blocks if b.kind == "h1"), "armtraj evaluation")
     for b in blocks:
@@ -198,22 +212,14 @@ def render_html(blocks: Sequence[Block], folder: Path) -> str:
 # ---------------------------------------------------------------- plots
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _colors(methods: Sequence[str]) -> dict[str, str]:
-    cycle = _pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
+    cycle = pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
     return {m: cycle[i % len(cycle)] for i, m in enumerate(methods)}
 
 
 def plot_wall_times(rows: Sequence[dict], methods: Sequence[str], path: Path) -> Path:
-    plt = _pyplot()
+    """Wall time per call and method: boxes over jittered points, log scale."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(9, 0.7 * len(methods) + 1.6), layout="constrained")
     colors = _colors(methods)
     rng = np.random.default_rng(0)  # jitter only; fixed so the figure is reproducible
@@ -248,7 +254,8 @@ def _gapped(rows: Sequence[dict], method: str) -> list[dict]:
 
 
 def plot_gaps(rows: Sequence[dict], methods: Sequence[str], path: Path) -> Path:
-    plt = _pyplot()
+    """Share of each method's tasks feasible within a gap (an empirical CDF)."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
     colors = _colors(methods)
     gaps = {m: np.sort([100 * max(r["gap"], 0.0) for r in _gapped(rows, m)]) for m in methods}
@@ -275,7 +282,8 @@ def plot_gaps(rows: Sequence[dict], methods: Sequence[str], path: Path) -> Path:
 def plot_tf_vs_reference(
     rows: Sequence[dict], methods: Sequence[str], reference: str, path: Path
 ) -> Path:
-    plt = _pyplot()
+    """Each method's t_f against the reference's (``best``: the best verified t_f)."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 5.5), layout="constrained")
     colors = _colors(methods)
     if reference == "best":
@@ -313,7 +321,8 @@ def plot_tf_vs_reference(
 
 
 def plot_feasibility_by_circles(rows: Sequence[dict], methods: Sequence[str], path: Path) -> Path:
-    plt = _pyplot()
+    """Verified-feasible share per method by the task's number of circles."""
+    plt = pyplot()
     counts = sorted({r["n_circles"] for r in rows})
     fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
     colors = _colors(methods)
@@ -359,10 +368,7 @@ def pick_path_tasks(rows: Sequence[dict], k: int = PATH_FIGURES) -> list[str]:
 
 
 def plot_task_paths(out: Path, task: str, methods: Sequence[str], path: Path) -> Path:
-    from armtraj.plotting import plot_paths
-    from armtraj.problem import Problem
-    from armtraj.trajectory import Trajectory
-
+    """Every method's tool path on one task, over its obstacles."""
     problem = Problem.load(problem_path(out, task))
     feasible = {r["method"]: r["feasible"] for r in read_rows(out) if r["task"] == task}
     trajs = []
@@ -378,18 +384,16 @@ def plot_task_paths(out: Path, task: str, methods: Sequence[str], path: Path) ->
 
 
 def _paper_section(rows: Sequence[dict], methods: Sequence[str], state: dict) -> list[Block]:
-    from armtraj.eval.runner import PAPER_CASES, scenario_path
-
     blocks = [Block("h2", "The paper's Table 2 beside ours")]
     paper_rows = [r for r in rows if r.get("group") == "paper"]
     ran = any(inv["config"].get("paper_cases") for inv in state.get("invocations", []))
-    missing = [k for k in range(1, PAPER_CASES + 1) if not scenario_path(k).exists()]
+    missing = [k for k in sorted(PAPER_CASES) if not case_path(k).exists()]
     header = ["case", "paper t_f (s)", "paper solve (s)"]
     for m in methods:
         header += [f"{m} t_f (s)", f"{m} wall (s)"]
     table = []
-    for k, (tf, solve) in enumerate(PAPER_TABLE2, start=1):
-        cells = [f"case {k}", fmt_s(tf), fmt_s(solve)]
+    for k, case in sorted(PAPER_CASES.items()):
+        cells = [f"case {k}", fmt_s(case.paper_t_f), fmt_s(case.paper_solve_time_s)]
         for m in methods:
             r = next(
                 (r for r in paper_rows if r["task"] == f"paper-case{k}" and r["method"] == m), None
@@ -502,6 +506,7 @@ def _provenance_section(state: dict) -> list[Block]:
 
 
 def build_blocks(out: Path, rows: list[dict], state: dict, summary: list[dict]) -> list[Block]:
+    """The whole report as blocks (its plots are written into ``out/plots``)."""
     plots = out / "plots"
     plots.mkdir(exist_ok=True)
     methods = method_order(rows, state.get("methods", []))
@@ -567,12 +572,10 @@ def build_blocks(out: Path, rows: list[dict], state: dict, summary: list[dict]) 
 
 def write_report(out: str | Path) -> list[dict]:
     """Write summary.json, report.md and report.html for the folder; returns the summary."""
-    from armtraj.eval.runner import EVAL_FILE
-
     out = Path(out)
     rows = with_gaps(read_rows(out))  # in memory: safe beside a run still appending
     state_path = out / EVAL_FILE
-    state = json.loads(state_path.read_text()) if state_path.exists() else {}
+    state = read_json(state_path, "evaluation state") if state_path.exists() else {}
     methods = method_order(rows, state.get("methods", []))
     summary = summarise(rows, methods, group="main")
     n_tasks = len({r["task"] for r in rows if r.get("group", "main") == "main"})
@@ -584,18 +587,8 @@ def write_report(out: str | Path) -> list[dict]:
         "methods": summary,
         "markdown": summary_markdown(summary),
     }
-    (out / "summary.json").write_text(json.dumps(_clean(doc), indent=2) + "\n")
+    write_json(out / "summary.json", doc)
     blocks = build_blocks(out, rows, state, summary)
     (out / "report.md").write_text(render_markdown(blocks))
     (out / "report.html").write_text(render_html(blocks, out))
     return summary
-
-
-def _clean(value):
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_clean(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value

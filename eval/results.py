@@ -2,9 +2,11 @@
 
 ``results.jsonl`` is append-only while an evaluation runs: one JSON line per (task, method)
 pair, keyed by ``key = "<method>/<task>"``. A later line with the same key replaces an
-earlier one; a torn last line (the process was killed mid-write) is ignored. When every
-method has run, the gaps are computed over all pairs and the file is rewritten once,
-atomically, in a stable order.
+earlier one; a line torn by a killed process is ignored, wherever it is (a resumed run
+appends after it, so it need not stay the last line: `armtraj.io.read_jsonl`, which refuses
+a bad line before the last, does not fit here). When every method has run, the gaps are
+computed over all pairs and the file is rewritten once, atomically, in a stable order.
+Numbers JSON cannot hold are written as null (`armtraj.io`).
 """
 
 from __future__ import annotations
@@ -12,12 +14,16 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from armtraj.io import append_jsonl, dumps
+
 RESULTS = "results.jsonl"
 RUNS = "runs.jsonl"
+#: Methods in report order and every invocation's config and provenance.
+EVAL_FILE = "eval.json"
 #: Row keys, in the order they are written.
 ROW_KEYS = (
     "key",
@@ -42,22 +48,18 @@ ROW_KEYS = (
 
 
 def pair_key(method: str, task: str) -> str:
+    """The results key of a (method, task) pair."""
     return f"{method}/{task}"
 
 
 def trajectory_path(out: Path, method: str, task: str) -> Path:
+    """Where a pair's trajectory is stored."""
     return out / "trajectories" / method / f"{task}.json"
 
 
 def problem_path(out: Path, task: str) -> Path:
+    """Where a task's problem is stored."""
     return out / "problems" / f"{task}.json"
-
-
-def finite_or_none(value: Any) -> float | None:
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
 
 
 def make_row(**fields: Any) -> dict:
@@ -72,25 +74,27 @@ def make_row(**fields: Any) -> dict:
 
 def append_rows(out: Path, rows: Iterable[dict], name: str = RESULTS) -> None:
     """Append rows as JSON lines; each line is flushed so a crash loses at most the current one."""
-    with open(out / name, "a") as f:
-        for row in rows:
-            f.write(json.dumps(row, allow_nan=False) + "\n")
-            f.flush()
+    for row in rows:
+        append_jsonl(out / name, row)
 
 
-def read_rows(out: Path, name: str = RESULTS) -> list[dict]:
-    """All complete rows, the last one per key winning, in first-seen order."""
-    path = out / name
+def _lines(path: Path) -> Iterator[Any]:
+    """The JSON value of every whole line of ``path`` (none if it does not exist)."""
     if not path.exists():
-        return []
-    rows: dict[str, dict] = {}
+        return
     for line in path.read_text().splitlines():
         if not line.strip():
             continue
         try:
-            row = json.loads(line)
+            yield json.loads(line)
         except json.JSONDecodeError:
             continue  # a line torn by an interruption; its pair is simply redone
+
+
+def read_rows(out: Path, name: str = RESULTS) -> list[dict]:
+    """All complete rows, the last one per key winning, in first-seen order."""
+    rows: dict[str, dict] = {}
+    for row in _lines(out / name):
         if isinstance(row, dict) and "key" in row:
             rows[row["key"]] = row
     return list(rows.values())
@@ -98,16 +102,7 @@ def read_rows(out: Path, name: str = RESULTS) -> list[dict]:
 
 def read_runs(out: Path) -> list[dict]:
     """Every worker run recorded (setup and warm-up times), oldest first."""
-    path = out / RUNS
-    if not path.exists():
-        return []
-    runs = []
-    for line in path.read_text().splitlines():
-        try:
-            runs.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return runs
+    return list(_lines(out / RUNS))
 
 
 def with_gaps(rows: list[dict]) -> list[dict]:
@@ -130,7 +125,7 @@ def rewrite_rows(out: Path, rows: list[dict], name: str = RESULTS) -> None:
     tmp = out / f".{name}.tmp"
     with open(tmp, "w") as f:
         for row in rows:
-            f.write(json.dumps(row, allow_nan=False) + "\n")
+            f.write(dumps(row) + "\n")
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, out / name)

@@ -7,7 +7,6 @@ stored problem differs from the new one is refused rather than silently mixed.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import subprocess
@@ -16,8 +15,15 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from armtraj.eval.methods import MethodOptions, MethodSpec
+from armtraj.check.verifier import verify
+from armtraj.datagen.distributions import get_distribution
+from armtraj.errors import InputError
+from armtraj.eval.methods import MethodOptions, MethodSpec, check_available
+from armtraj.eval.metrics import method_order
+from armtraj.eval.provenance import provenance
+from armtraj.eval.report import write_report
 from armtraj.eval.results import (
+    EVAL_FILE,
     append_rows,
     make_row,
     pair_key,
@@ -27,11 +33,11 @@ from armtraj.eval.results import (
     trajectory_path,
     with_gaps,
 )
-from armtraj.problem import InputError, Problem
-
-EVAL_FILE = "eval.json"
-#: The paper's four cases (Table 2), run as tasks of their own group when their files exist.
-PAPER_CASES = 4
+from armtraj.eval.worker import EXIT_SETUP, marker_path
+from armtraj.io import dumps, jsonable, read_json, write_json
+from armtraj.paper import PAPER_CASES, case_path
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,7 @@ class EvalConfig:
             raise ValueError("methods: at least one")
 
     def to_dict(self) -> dict:
+        """The config as JSON values, as eval.json records every invocation's."""
         return {
             "out": str(self.out),
             "methods": [m.to_dict() for m in self.methods],
@@ -74,22 +81,19 @@ class EvalConfig:
 
 @dataclass(frozen=True)
 class Task:
+    """One task of the evaluation: its id, its report group and its problem."""
+
     task: str  #: id: file stem, ``<distribution>-s<seed>-<index>`` or ``paper-case<k>``
     group: str  #: "main" (summarised) or "paper" (Table 2)
     problem: Problem
 
 
-def scenario_path(k: int) -> Path:
-    import armtraj
-
-    return Path(armtraj.__file__).parent / "scenarios" / f"case{k}.problem.json"
-
-
 def paper_tasks() -> list[Task]:
-    """The paper's cases whose scenario files exist (missing ones are noted in the report)."""
+    """The paper's cases (Table 2) whose scenario files exist, as tasks of group ``paper``
+    (missing ones are noted in the report)."""
     tasks = []
-    for k in range(1, PAPER_CASES + 1):
-        path = scenario_path(k)
+    for k in sorted(PAPER_CASES):
+        path = case_path(k)
         if path.exists():
             tasks.append(Task(f"paper-case{k}", "paper", _load(path)))
     return tasks
@@ -104,6 +108,7 @@ def _load(path: Path) -> Problem:
 
 
 def build_tasks(config: EvalConfig) -> list[Task]:
+    """The tasks of ``config``: its problem files or distribution draws, then the paper's cases."""
     if config.problems_dir is not None:
         folder = Path(config.problems_dir)
         if not folder.is_dir():
@@ -113,8 +118,6 @@ def build_tasks(config: EvalConfig) -> list[Task]:
             raise InputError(f"--problems: no *.json problem files in {folder}")
         tasks = [Task(p.stem, "main", _load(p)) for p in files]
     else:
-        from armtraj.datagen.distributions import get_distribution
-
         dist = get_distribution(config.distribution)
         slug = re.sub(r"[^A-Za-z0-9_.-]+", "-", dist.name)
         tasks = [
@@ -132,7 +135,7 @@ def store_problems(out: Path, tasks: list[Task]) -> None:
         path = problem_path(out, t.task)
         data = t.problem.to_dict()
         if path.exists():
-            if json.loads(path.read_text()) != json.loads(json.dumps(data)):
+            if read_json(path, "problem") != jsonable(data):
                 raise InputError(
                     f"{path}: task {t.task} already holds a different problem; "
                     "use a fresh --out folder for a different task set"
@@ -143,22 +146,19 @@ def store_problems(out: Path, tasks: list[Task]) -> None:
 
 
 def _record_invocation(out: Path, config: EvalConfig) -> dict:
-    from armtraj.eval.provenance import provenance
-
     path = out / EVAL_FILE
-    state = json.loads(path.read_text()) if path.exists() else {"methods": [], "invocations": []}
+    empty = {"methods": [], "invocations": []}
+    state = read_json(path, "evaluation state") if path.exists() else empty
     for m in config.methods:
         if m.name not in state["methods"]:
             state["methods"].append(m.name)
     state["invocations"].append({"config": config.to_dict(), **provenance(config.command)})
-    path.write_text(json.dumps(state, indent=2) + "\n")
+    write_json(path, state)
     return state
 
 
 def _run_method(out: Path, spec: MethodSpec, options: MethodOptions, tasks: list[Task]) -> str:
     """Run one method on its pending tasks; returns "" or why the method could not run."""
-    from armtraj.eval.worker import EXIT_SETUP, marker_path
-
     while True:
         done = {r["key"] for r in read_rows(out)}
         pending = [t for t in tasks if pair_key(spec.name, t.task) not in done]
@@ -177,7 +177,7 @@ def _run_method(out: Path, spec: MethodSpec, options: MethodOptions, tasks: list
         marker = marker_path(out, spec.name)
         marker.unlink(missing_ok=True)
         with tempfile.NamedTemporaryFile("w", suffix=".json", dir=out, delete=False) as f:
-            json.dump(job, f)
+            f.write(dumps(job))
         try:
             proc = subprocess.run(
                 [sys.executable, "-m", "armtraj.eval.worker", f.name], check=False
@@ -198,9 +198,6 @@ def _run_method(out: Path, spec: MethodSpec, options: MethodOptions, tasks: list
 
 
 def _record_death(out: Path, spec: MethodSpec, task: Task, code: int, phase: str) -> None:
-    from armtraj.check.verifier import verify
-    from armtraj.trajectory import Trajectory
-
     how = f"signal {-code}" if code < 0 else f"exit code {code}"
     error = f"worker process died ({how}) in its {phase}"
     traj = Trajectory.failure(task.problem.arm.n, "failed", spec.name, f"crash: {error}")
@@ -227,8 +224,6 @@ def _record_death(out: Path, spec: MethodSpec, task: Task, code: int, phase: str
 
 def finalize(out: Path, preferred: list[str]) -> list[dict]:
     """Recompute every gap over all pairs and rewrite results.jsonl in a stable order."""
-    from armtraj.eval.metrics import method_order
-
     rows = with_gaps(read_rows(out))
     order = {m: i for i, m in enumerate(method_order(rows, preferred))}
     rows.sort(key=lambda r: (r.get("group") != "main", order[r["method"]], r["task"]))
@@ -238,8 +233,6 @@ def finalize(out: Path, preferred: list[str]) -> list[dict]:
 
 def run_eval(config: EvalConfig) -> dict:
     """Run (or resume) the evaluation, then write the report. Returns the outcome."""
-    from armtraj.eval.methods import check_available
-
     out = Path(config.out)
     for spec in config.methods:
         check_available(spec, config.options)
@@ -253,7 +246,5 @@ def run_eval(config: EvalConfig) -> dict:
         if why:
             not_run[spec.name] = why
     rows = finalize(out, state["methods"])
-    from armtraj.eval.report import write_report
-
     summary = write_report(out)
     return {"rows": rows, "summary": summary, "not_run": not_run}

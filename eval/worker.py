@@ -12,23 +12,27 @@ process dies outright (a segfault in a native library), the runner knows which p
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 import traceback
 from pathlib import Path
 
+from tqdm import tqdm
+
+from armtraj.check.verifier import verify
+from armtraj.eval.methods import MethodOptions, MethodSpec
+from armtraj.eval.results import RUNS, append_rows, make_row, problem_path, trajectory_path
+from armtraj.io import read_json
+from armtraj.ocp.structure import Structure
+from armtraj.problem import Problem
+from armtraj.trajectory import Trajectory
+
 #: Exit code when the method could not be set up at all.
 EXIT_SETUP = 3
 
 
-def shape_key(problem) -> str:
-    """Tasks with one key share whatever a method builds per problem structure."""
-    d = problem.to_dict()
-    return json.dumps([d["arm"], len(d["circles"]), d["body"], d["tool_speed_limit"] is None])
-
-
 def marker_path(out: Path, method: str) -> Path:
+    """The file naming the task the method's worker is on (read if the worker dies)."""
     return out / ".running" / f"{method}.task"
 
 
@@ -39,19 +43,7 @@ def _error_text(err: BaseException) -> str:
 
 
 def run_job(job: dict) -> int:
-    from armtraj.check.verifier import verify
-    from armtraj.eval.methods import MethodOptions, MethodSpec
-    from armtraj.eval.results import (
-        RUNS,
-        append_rows,
-        finite_or_none,
-        make_row,
-        problem_path,
-        trajectory_path,
-    )
-    from armtraj.problem import Problem
-    from armtraj.trajectory import Trajectory
-
+    """Set up the job's method, warm it up, run it on every task; 0, or `EXIT_SETUP`."""
     out = Path(job["out"])
     spec = MethodSpec(**job["method"])
     options = MethodOptions(**job["options"])
@@ -71,10 +63,11 @@ def run_job(job: dict) -> int:
         return EXIT_SETUP
     run["setup_s"] = time.perf_counter() - began
 
-    # Warm-up: one call per problem shape, so no timed call pays for a build or a cache fill.
-    warm: dict[str, str] = {}
+    # Warm-up: one call per problem structure (what a method builds a solver for), so no timed
+    # call pays for a build or a cache fill.
+    warm: dict[Structure, str] = {}
     for t in tasks:
-        warm.setdefault(shape_key(problems[t["task"]]), t["task"])
+        warm.setdefault(Structure.of(problems[t["task"]]), t["task"])
     marker = marker_path(out, spec.name)
     marker.parent.mkdir(parents=True, exist_ok=True)
     began = time.perf_counter()
@@ -88,8 +81,6 @@ def run_job(job: dict) -> int:
     run.update(warmup_s=time.perf_counter() - began, warmup_tasks=list(warm.values()))
     if warm_errors:
         run["warmup_errors"] = warm_errors[:10]
-
-    from tqdm import tqdm
 
     for t in tqdm(tasks, desc=spec.name, unit="task", disable=None, file=sys.stderr):
         task = t["task"]
@@ -123,13 +114,13 @@ def run_job(job: dict) -> int:
             group=t.get("group", "main"),
             status=stored.status,
             feasible=bool(report is not None and report.feasible),
-            t_f=finite_or_none(stored.t_f) if len(stored.t) else None,
+            t_f=stored.t_f if len(stored.t) else None,
             wall_time_s=wall,
             iterations=int(stored.iterations),
             fallback=None if fallback is None else bool(fallback),
             n_circles=len(problem.circles),
             traj_method=stored.method,
-            solve_time_s=finite_or_none(stored.solve_time_s),
+            solve_time_s=stored.solve_time_s,
             verify_reason=reason,
             message=stored.message[:500],
             error=error,
@@ -143,11 +134,12 @@ def run_job(job: dict) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m armtraj.eval.worker JOB.json``."""
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
         print("usage: python -m armtraj.eval.worker JOB.json", file=sys.stderr)
         return 2
-    return run_job(json.loads(Path(argv[0]).read_text()))
+    return run_job(read_json(argv[0], "eval job"))
 
 
 if __name__ == "__main__":

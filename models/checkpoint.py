@@ -6,7 +6,6 @@ it was trained for and the armtraj/torch versions; loading rebuilds the module f
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,9 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
+from armtraj import __version__
+from armtraj.errors import InputError
+from armtraj.io import read_json, write_json
 from armtraj.models.network import NetConfig, TrajectoryNet
 from armtraj.models.parameterisation import Parameterisation
 
@@ -23,6 +25,8 @@ FORMAT = "armtraj.model/1"
 
 @dataclass
 class LoadedModel:
+    """A checkpoint rebuilt: the network (in eval mode), its parameterisation, its metadata."""
+
     net: TrajectoryNet
     param: Parameterisation
     meta: dict[str, Any]
@@ -31,8 +35,7 @@ class LoadedModel:
 def save_model(
     directory: str | Path, net: TrajectoryNet, param: Parameterisation, **meta: Any
 ) -> Path:
-    from armtraj import __version__
-
+    """Write ``net`` and ``param`` (plus ``meta`` keys) into ``directory``; returns it."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().contiguous() for k, v in net.state_dict().items()}
@@ -46,21 +49,19 @@ def save_model(
         "torch_version": torch.__version__,
         **meta,
     }
-    (directory / META).write_text(json.dumps(info, indent=2) + "\n")
+    write_json(directory / META, info)
     return directory
 
 
 def load_model(directory: str | Path) -> LoadedModel:
     """Rebuild a model from a run folder or checkpoint folder (one holding model.json)."""
-    from armtraj.problem import InputError
-
     directory = Path(directory)
     if (directory / "checkpoint" / META).exists():
         directory = directory / "checkpoint"
     meta_path, weights_path = directory / META, directory / WEIGHTS
     if not meta_path.exists() or not weights_path.exists():
         raise InputError(f"model {directory}: no {META} and {WEIGHTS} there")
-    meta = json.loads(meta_path.read_text())
+    meta = read_json(meta_path, "model")
     if meta.get("format") != FORMAT:
         raise InputError(f"model {directory}: format {meta.get('format')!r}, expected {FORMAT!r}")
     net = TrajectoryNet(NetConfig(**meta["net"]))

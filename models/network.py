@@ -33,6 +33,7 @@ class NetConfig:
             raise ValueError("NetConfig: all sizes must be positive")
 
     def to_dict(self) -> dict:
+        """The shape as a mapping (a checkpoint's ``net``)."""
         return asdict(self)
 
 
@@ -75,6 +76,7 @@ class TrajectoryNet(nn.Module):
             self.register_buffer(f"{name}_std", torch.ones(size))
 
     def set_normalisation(self, stats: dict[str, np.ndarray]) -> None:
+        """Copy the training statistics (`armtraj.train.loop.normalisation`) into the buffers."""
         for key, value in stats.items():
             getattr(self, key).copy_(torch.as_tensor(value, dtype=torch.float32))
 

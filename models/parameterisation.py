@@ -37,6 +37,7 @@ class Parameterisation:
 
     @property
     def size(self) -> int:
+        """Length of one flat vector."""
         if self.kind == "knots":
             return 1 + 2 * (self.N - 1) * self.n + self.N * self.n
         return 1 + self.spline_coeffs * self.n

@@ -2,12 +2,14 @@
 
 Sizes are tiny (4 tasks, one per shard) and the distribution has one circle per task, so every
 worker builds a single OCP. One reference run is shared by the module; every other run must
-reproduce its digest: resumed after kill -9, repaired after corruption, on Ray.
+reproduce its digest: resumed after kill -9, repaired after corruption, on Ray. Crashing and
+hanging workers come from the solver in ``datagen_faults.py`` (``--task-solver``).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -16,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import datagen_faults
 import numpy as np
 import pytest
 
@@ -54,6 +57,13 @@ def datagen_args(dist: Path, out: Path, *extra: str) -> list[str]:
         "log",
         *extra,
     ]
+
+
+def faulty(fault: str) -> tuple[list[str], dict]:
+    """Arguments and environment of a run whose workers use ``datagen_faults`` with ``fault``."""
+    path = os.pathsep.join(filter(None, [str(Path(__file__).parent), os.environ.get("PYTHONPATH")]))
+    env = {"PYTHONPATH": path, datagen_faults.FAULT_ENV: fault}
+    return ["--task-solver", datagen_faults.SPEC], env
 
 
 def info(path: Path) -> dict:
@@ -158,8 +168,8 @@ def test_check_names_damaged_shards_and_rerun_repairs(dist, reference, tmp_path)
     assert "s00003" not in proc.stdout  # the whole shard is not blamed
     # the rerun repairs; a worker that crashes once on a task is replaced and the task retried
     marker = tmp_path / "crashed"
-    fault = {"ARMTRAJ_DATAGEN_FAULT": f"crash-once:1:{marker}"}
-    rerun = armtraj(*datagen_args(dist, out, "--workers", "1"), env=fault)
+    extra, env = faulty(f"crash-once:1:{marker}")
+    rerun = armtraj(*datagen_args(dist, out, "--workers", "1", *extra), env=env)
     assert rerun.returncode == 0, rerun.stderr
     assert marker.exists()
     assert "s00003 committed" not in rerun.stderr  # only the damaged shards are solved again
@@ -183,6 +193,32 @@ def test_bad_input_is_a_clear_error(tmp_path):
     assert proc.returncode == 2 and "nope" in proc.stderr and "Traceback" not in proc.stderr
     proc = armtraj("datagen", "--n", "0", "--seed", "1", "--out", str(tmp_path / "x"))
     assert proc.returncode == 2 and "n: must be at least 1" in proc.stderr
+    proc = armtraj(
+        "datagen", "--n", "2", "--seed", "1", "--out", str(tmp_path / "x"), "--task-solver", "no:pe"
+    )
+    assert proc.returncode == 2 and "cannot import 'no'" in proc.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_dataset_with_the_old_inf_strings_still_checks(dist, tmp_path):
+    """armtraj 0.1 stored infinite numbers of a record's info as "inf"; now they are null. A
+    record is hashed from its stored text, so such a dataset still reads and checks."""
+    from armtraj.datagen import check_store, load_record, store
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.datagen.records import JobConfig, canonical_json, failed_record
+
+    assert canonical_json({"gap": math.inf, "x": [math.nan]}) == '{"gap":null,"x":[null]}'
+    job = JobConfig.create(get_distribution(str(dist)).to_dict(), 5, 1, shard_size=1)
+    record = failed_record(job, 0, "written by armtraj 0.1", 0.0)
+    record["verify"] = {"feasible": False, "circle_gap": "inf", "torque_ratio": "-inf"}
+    root = tmp_path / "old"
+    meta = store.open_for_job(root, job)
+    meta["index"] = {"s00000": store.write_shard(root, job, 0, [record])}
+    store.write_meta(root, meta)
+    assert check_store(root)["problems"] == {}
+    assert load_record(root, 0)[2]["verify"]["circle_gap"] == "inf"
+    proc = armtraj("dataset", "check", str(root))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
 def test_custom_distribution_file_is_validated(tmp_path):
@@ -237,9 +273,9 @@ def test_time_limit_records_failed_with_reason(dist, tmp_path):
 def test_ray_backend_gives_the_same_digest(dist, reference, tmp_path):
     out = tmp_path / "ds"
     marker = tmp_path / "crashed"
-    fault = {"ARMTRAJ_DATAGEN_FAULT": f"crash-once:1:{marker}"}
+    extra, env = faulty(f"crash-once:1:{marker}")
     proc = armtraj(
-        *datagen_args(dist, out, "--workers", "2", "--backend", "ray"), env=fault, timeout=400
+        *datagen_args(dist, out, "--workers", "2", "--backend", "ray", *extra), env=env, timeout=400
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert marker.exists()  # a Ray worker died on task 2 and Ray retried it
@@ -257,11 +293,12 @@ def test_plot(reference, tmp_path):
 def test_hanging_worker_is_stopped_and_recorded(dist, tmp_path):
     """The worker guard (starts x time limit + 30 s) stops a task the solver cannot."""
     out = tmp_path / "ds"
-    args = datagen_args(dist, out, "--workers", "1")
+    extra, env = faulty("hang:0")
+    args = datagen_args(dist, out, "--workers", "1", *extra)
     args[args.index("--n") + 1] = "2"
     args[args.index("--time-limit") + 1] = "1"
     began = time.monotonic()
-    proc = armtraj(*args, env={"ARMTRAJ_DATAGEN_FAULT": "hang:0"})
+    proc = armtraj(*args, env=env)
     assert proc.returncode == 0, proc.stderr
     assert time.monotonic() - began < 120
     from armtraj.datagen import load_record

@@ -292,7 +292,7 @@ def test_bad_problem_file_names_the_file(tmp_path):
 
 
 def test_paper_table_lists_paper_values_and_missing_scenarios(evaluated):
-    from armtraj.eval.runner import scenario_path
+    from armtraj.paper import case_path
 
     out, _ = evaluated
     md = (out / "report.md").read_text()
@@ -301,4 +301,4 @@ def test_paper_table_lists_paper_values_and_missing_scenarios(evaluated):
                   "106.3900"):  # fmt: skip
         assert value in section
     for k in range(1, 5):
-        assert (f"case{k}.problem.json" in section) != scenario_path(k).exists()
+        assert (f"case{k}.problem.json" in section) != case_path(k).exists()

@@ -7,7 +7,6 @@ gives the same weights as an uninterrupted run.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -17,15 +16,23 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
+from armtraj.datagen.dataset import load_arrays
+from armtraj.datagen.store import read_meta
+from armtraj.io import append_jsonl, dumps, read_json, read_jsonl, write_json
 from armtraj.models.checkpoint import save_model
 from armtraj.models.network import NetConfig, TrajectoryNet, circle_features, task_features
 from armtraj.models.parameterisation import Parameterisation
+from armtraj.ocp.structure import OCPConfig
+from armtraj.plotting import pyplot
+from armtraj.problem import parse_arm
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Training settings; every field can be set from a config file or `key=value`."""
+    """Training settings of the trajectory network; every field can be set from a config file
+    or `key=value` (an RL baseline's are `armtraj.envs.baselines.RLTrainConfig`)."""
 
     data: str = ""  #: dataset folder (armtraj datagen output)
     param: str = "knots"  #: parameterisation: "knots" or "spline"
@@ -87,6 +94,7 @@ def prepare(arrays: dict[str, np.ndarray], param: Parameterisation, vmax, tau_ma
 
 
 def normalisation(task, circles, mask, y) -> dict[str, np.ndarray]:
+    """Means and standard deviations of inputs and targets (real circles only)."""
     c = circles[mask] if mask.any() else circles.reshape(-1, circles.shape[-1])
     return {
         "task_mean": task.mean(0),
@@ -111,19 +119,12 @@ def train(
     ``epochs_now`` stops after that many epochs in this call (a time budget); rerunning
     resumes, and the result equals an uninterrupted run.
     """
-    from tqdm import tqdm
-
-    from armtraj.datagen.dataset import load_arrays
-    from armtraj.datagen.store import read_meta
-    from armtraj.ocp.structure import OCPConfig
-    from armtraj.problem import parse_arm
-
     run = Path(run)
     run.mkdir(parents=True, exist_ok=True)
     config_path = run / "config.json"
-    if config_path.exists() and json.loads(config_path.read_text()) != asdict(cfg):
+    if config_path.exists() and read_json(config_path, "run config") != asdict(cfg):
         raise ValueError(f"{run}: holds a run with a different config; use another --out")
-    config_path.write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+    write_json(config_path, asdict(cfg))
     if command:
         (run / "command.txt").write_text(command + "\n")
     torch.set_num_threads(cfg.threads)
@@ -233,8 +234,7 @@ def train(
             "best_val_loss": best,
             "train_time_s": round(elapsed, 2),
         }
-        with metrics_path.open("a") as f:
-            f.write(json.dumps(last) + "\n")
+        append_jsonl(metrics_path, last)
         if improved:
             save_model(
                 run / "checkpoint",
@@ -264,7 +264,7 @@ def train(
         state_path.with_suffix(".tmp").replace(state_path)
         bar.set_postfix(val=f"{val:.4f}", tf_err=f"{last['val_tf_rel_err_median']:.4f}")
         if not show:
-            print(json.dumps(last), flush=True)
+            print(dumps(last), flush=True)
         if stale >= cfg.patience:
             break
     plot_losses(metrics_path, run / "loss.png")
@@ -272,19 +272,16 @@ def train(
 
 
 def _last_metrics(path: Path) -> dict:
-    lines = path.read_text().splitlines() if path.exists() else []
-    return json.loads(lines[-1]) if lines else {}
+    rows = read_jsonl(path) if path.exists() else []
+    return rows[-1] if rows else {}
 
 
 def plot_losses(metrics_path: Path, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [json.loads(line) for line in metrics_path.read_text().splitlines() if line.strip()]
+    """Training and validation loss per epoch, from ``metrics.jsonl``."""
+    rows = read_jsonl(metrics_path)
     if not rows:
         return
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
     ep = [r["epoch"] for r in rows]
     ax.semilogy(ep, [r["train_loss"] for r in rows], label="train")

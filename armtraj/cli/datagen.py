@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
-from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
+from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK, print_json
+from armtraj.datagen.distributions import get_distribution
+from armtraj.datagen.job import RunOptions, run_job, summary
+from armtraj.datagen.plots import plot_dataset
+from armtraj.datagen.records import JobConfig
+from armtraj.datagen.store import check_store
 from armtraj.errors import InputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add `datagen` and `dataset` to the subcommands."""
     p = sub.add_parser(
         "datagen",
         help="solve random tasks with the exact OCP into a dataset (resumable)",
@@ -38,6 +43,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--shard-size", type=int, default=64, help="records per shard (default 64)")
     p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="auto")
+    p.add_argument(
+        "--task-solver",
+        metavar="MODULE:NAME",
+        help="the workers' solver factory, called with the job config (default: armtraj's "
+        "TaskSolver); it must give the same records, e.g. a wrapper for instrumentation",
+    )
     p.set_defaults(handler=_datagen)
 
     p = sub.add_parser("dataset", help="inspect a dataset: info, check, plot")
@@ -57,24 +68,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _datagen(args: argparse.Namespace) -> int:
-    from armtraj.datagen.distributions import get_distribution
-    from armtraj.datagen.job import RunOptions, run_job
-    from armtraj.datagen.records import JobConfig
-    from armtraj.datagen.store import StoreError
-
     dist = get_distribution(args.distribution)
     try:
         job = JobConfig.create(
             dist.to_dict(), args.seed, args.n, args.starts, args.time_limit, args.shard_size
         )
-        options = RunOptions(args.workers, args.backend, args.address, args.progress)
+        options = RunOptions(
+            args.workers, args.backend, args.address, args.progress, args.task_solver
+        )
     except ValueError as err:
         raise InputError(str(err)) from None
-    try:
-        result = run_job(args.out, job, options)
-    except StoreError as err:
-        raise InputError(str(err)) from None
-    print(json.dumps(_short(result)))
+    result = run_job(args.out, job, options)  # a StoreError is an InputError: exit 2
+    print_json(_short(result))
     return EXIT_OK if result["complete"] else EXIT_INFEASIBLE
 
 
@@ -116,20 +121,10 @@ def _grouped(problems: dict[str, str]) -> list[tuple[str, str]]:
     return out
 
 
-def _open_summary(path: str) -> dict:
-    from armtraj.datagen.job import summary
-    from armtraj.datagen.store import StoreError
-
-    try:
-        return summary(path)
-    except StoreError as err:
-        raise InputError(str(err)) from None
-
-
 def _info(args: argparse.Namespace) -> int:
-    result = _open_summary(args.dir)
+    result = summary(args.dir)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print_json(result, indent=2)
         return EXIT_OK
     dist = result["config"]["distribution"].get("name", "?")
     print(
@@ -154,12 +149,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from armtraj.datagen.store import StoreError, check_store
-
-    try:
-        report = check_store(args.dir)
-    except StoreError as err:
-        raise InputError(str(err)) from None
+    report = check_store(args.dir)
     for name, what in _grouped(report["problems"]):
         print(f"{args.dir}: shard {name}: {what}")
     for name in report["stale"]:
@@ -176,12 +166,6 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from armtraj.datagen.plots import plot_dataset
-    from armtraj.datagen.store import StoreError
-
-    try:
-        plot_dataset(args.dir, args.out, examples=args.examples)
-    except StoreError as err:
-        raise InputError(str(err)) from None
+    plot_dataset(args.dir, args.out, examples=args.examples)
     print(args.out)
     return EXIT_OK

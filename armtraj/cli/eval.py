@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
+from pathlib import Path
 
 from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
 from armtraj.errors import InputError
+from armtraj.eval.methods import MethodOptions, check_available, parse_methods
+from armtraj.eval.report import summary_markdown, write_report
+from armtraj.eval.results import RESULTS
+from armtraj.eval.runner import EvalConfig, run_eval
 
 _EPILOG = """\
 examples:
@@ -22,6 +28,7 @@ Exit code 0 when every pair ran, 1 when some call crashed or a method could not 
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add `eval` to the subcommands."""
     p = sub.add_parser(
         "eval",
         help="compare methods against the exact OCP: results, plots, report",
@@ -61,16 +68,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    import os
-    from pathlib import Path
-
-    from armtraj.eval.methods import MethodOptions, check_available, parse_methods
-
     out = Path(args.out)
     if args.report_only:
-        from armtraj.eval.report import summary_markdown, write_report
-
-        if not (out / "results.jsonl").exists():
+        if not (out / RESULTS).exists():
             raise InputError(f"--report-only: {out} holds no results.jsonl")
         print(summary_markdown(write_report(out)))
         return EXIT_OK
@@ -94,9 +94,6 @@ def _eval(args: argparse.Namespace) -> int:
         raise InputError(str(err)) from None
     if any(":" in m.target for m in methods) and os.getcwd() not in sys.path:
         sys.path.insert(0, os.getcwd())  # custom method modules resolve as under `python -m`
-
-    from armtraj.eval.report import summary_markdown
-    from armtraj.eval.runner import EvalConfig, run_eval
 
     config = EvalConfig(
         out=out,

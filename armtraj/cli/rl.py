@@ -3,17 +3,25 @@
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import shlex
 import sys
 from pathlib import Path
 
-from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK
+import numpy as np
+from tqdm import tqdm
+
+from armtraj.check.verifier import verify
+from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK, print_json
+from armtraj.datagen.distributions import get_distribution
+from armtraj.envs.baselines import load_policy, resolve_config, rollout, train
 from armtraj.errors import InputError
 from armtraj.io import write_json
+from armtraj.problem import Problem
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add `rl train` and `rl eval` to the subcommands."""
     rl = sub.add_parser("rl", help="reinforcement-learning baselines (stable-baselines3)")
     rl_sub = rl.add_subparsers(dest="rl_command", metavar="RL_COMMAND", required=True)
 
@@ -48,12 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from armtraj.datagen.distributions import get_distribution
-    from armtraj.envs.baselines import resolve_config, train
-
     if args.steps < 1:
         raise InputError(f"--steps: must be at least 1, got {args.steps}")
-    get_distribution(args.distribution)  # bad names fail before the heavy imports
+    get_distribution(args.distribution)  # bad names fail before torch and SB3 load
     config = resolve_config(args.config, args.set)
     command = shlex.join(["armtraj", *sys.argv[1:]])
     summary = train(
@@ -66,14 +71,11 @@ def _train(args: argparse.Namespace) -> int:
         resume=args.resume,
         command=command,
     )
-    print(json.dumps(summary))
+    print_json(summary)
     return EXIT_OK
 
 
-def _load_tasks(spec: str, n: int, seed: int) -> list[tuple[str, object]]:
-    from armtraj.datagen.distributions import get_distribution
-    from armtraj.problem import Problem
-
+def _load_tasks(spec: str, n: int, seed: int) -> list[tuple[str, Problem]]:
     path = Path(spec)
     if path.is_dir():
         files = sorted(path.glob("*.json"))
@@ -87,12 +89,6 @@ def _load_tasks(spec: str, n: int, seed: int) -> list[tuple[str, object]]:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    import numpy as np
-    from tqdm import tqdm
-
-    from armtraj.check.verifier import verify
-    from armtraj.envs.baselines import load_policy, rollout
-
     policy = load_policy(args.model)
     tasks = _load_tasks(args.problems, args.n, args.seed)
     out = Path(args.out)
@@ -100,7 +96,7 @@ def _eval(args: argparse.Namespace) -> int:
     for name, problem in tqdm(tasks, unit="task", mininterval=5.0):
         traj = rollout(policy, problem)
         report = verify(problem, traj)
-        traj.extra["verify"] = report.to_dict()
+        traj = dataclasses.replace(traj, extra={**traj.extra, "verify": report.to_dict()})
         traj.save(out / f"{name}.json")
         if not Path(args.problems).is_dir():  # drawn here: write them beside their rollouts
             (out / "problems").mkdir(parents=True, exist_ok=True)
@@ -134,5 +130,5 @@ def _eval(args: argparse.Namespace) -> int:
         "tasks": rows,
     }
     write_json(out / "summary.json", summary)
-    print(json.dumps({k: v for k, v in summary.items() if k != "tasks"}))
+    print_json({k: v for k, v in summary.items() if k != "tasks"})
     return EXIT_OK if feasible else EXIT_INFEASIBLE

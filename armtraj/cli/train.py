@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 from pathlib import Path
 
-from armtraj.cli.common import EXIT_OK
+import yaml
+
+from armtraj.cli.common import EXIT_OK, print_json
 from armtraj.errors import InputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add `train` to the subcommands."""
     p = sub.add_parser("train", help="train the trajectory network on a dataset")
     p.add_argument("--data", required=True, help="dataset folder (armtraj datagen output)")
     p.add_argument("--out", required=True, help="run folder (resumed if it exists)")
@@ -22,15 +24,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from armtraj.train.loop import TrainConfig, train
+    from armtraj.train.loop import TrainConfig, train  # heavy: torch
 
     base: dict = {}
     if args.config:
         path = Path(args.config)
         if not path.exists():
             raise InputError(f"--config: {path} does not exist")
-        import yaml
-
         base = yaml.safe_load(path.read_text()) or {}
         if not isinstance(base, dict):
             raise InputError(f"--config: {path} must hold a mapping")
@@ -43,5 +43,5 @@ def _train(args: argparse.Namespace) -> int:
         final = train(cfg, args.out, command=command)
     except ValueError as err:
         raise InputError(str(err)) from None
-    print(json.dumps(final))
+    print_json(final)
     return EXIT_OK
