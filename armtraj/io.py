@@ -51,6 +51,7 @@ def write_json(path: str | Path, value: Any, *, indent: int | None = 2) -> Path:
     text = dumps(value, indent=indent) + "\n"
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; files read like open()'s
         with os.fdopen(fd, "w") as f:
             f.write(text)
         os.replace(tmp, path)
@@ -58,6 +59,12 @@ def write_json(path: str | Path, value: Any, *, indent: int | None = 2) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def append_jsonl(path: str | Path, value: Any) -> None:
