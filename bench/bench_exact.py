@@ -53,13 +53,14 @@ def run(cfg: BenchConfig) -> dict:
         began = time.perf_counter()
         ocp_for(Structure.of(example), OCPConfig())
         build[k] = time.perf_counter() - began
-    times, statuses, feasible = [], Counter(), 0
+    times, statuses, feasible, t_f_sum = [], Counter(), 0, 0.0
     for problem in problems:
         began = time.perf_counter()
         traj = solve(problem, starts=cfg.starts)
         times.append(time.perf_counter() - began)
         statuses[traj.status] += 1
         if traj.status == "ok":
+            t_f_sum += traj.t_f
             feasible += verify(problem, traj).feasible
     times = np.asarray(times)
     ok = statuses.get("ok", 0)
@@ -71,6 +72,7 @@ def run(cfg: BenchConfig) -> dict:
         "mean_s": float(times.mean()),
         "max_s": float(times.max()),
         "statuses": dict(statuses),
+        "t_f_sum_ok": t_f_sum,
         "verified_feasible": int(feasible),
         "verifier_pass_rate_of_ok": feasible / ok if ok else None,
         "build_s": {str(k): round(v, 3) for k, v in build.items()},
@@ -90,7 +92,7 @@ def main() -> None:
     res = run(cfg)
     print(f"exact solve, {cfg.n} {cfg.distribution} tasks (seed {cfg.seed}, starts {cfg.starts})")
     print(f"  median {res['median_s']:.3f} s   p95 {res['p95_s']:.3f} s   max {res['max_s']:.3f} s")
-    print(f"  status counts {res['statuses']}")
+    print(f"  status counts {res['statuses']}   sum of t_f over ok {res['t_f_sum_ok']!r} s")
     rate = res["verifier_pass_rate_of_ok"]
     print(
         f"  verifier: {res['verified_feasible']} of {res['statuses'].get('ok', 0)} 'ok' "

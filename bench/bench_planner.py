@@ -31,6 +31,7 @@ from armtraj.io import write_json
 from armtraj.ocp.exact import solve
 from armtraj.ocp.structure import Structure
 from armtraj.planner.pipeline import MODES, Planner, PlannerConfig
+from armtraj.trajectory import STATUSES
 
 REJECTION_REASONS = ("speed", "circle", "body", "goal", "torque", "diverged")
 #: What gave the planner's answer: its first candidate, the rescue from a grid path, the
@@ -152,7 +153,7 @@ def main() -> None:
             if not fb:
                 stages.append(info.get("stages", {}))
             ok = traj.status == "ok" and verify(p, traj).feasible
-            outcomes.append((ok, fb, traj.t_f))
+            outcomes.append((ok, fb, traj.t_f, traj.status))
             answers.append(answered_by(info))
             # the first candidate's check: kept where a rescue, certificate or fallback followed
             first = info.get("rescued", info).get("rejected") or info
@@ -201,6 +202,9 @@ def main() -> None:
                 },
                 "candidate_rejections": {k: sum(k in v for v in viol) for k in REJECTION_REASONS},
                 "answered_by": {k: answers.count(k) for k in ANSWERS},
+                # a behaviour fingerprint: equal before and after a refactor on the same seed
+                "status_counts": {st: sum(o[3] == st for o in outcomes) for st in STATUSES},
+                "t_f_sum_ok": float(sum(o[2] for o in outcomes if o[3] == "ok")),
                 "answered_by_solvable": {
                     k: [answers[i] for i in solvable].count(k) for k in ANSWERS
                 },
@@ -251,6 +255,10 @@ def main() -> None:
         print(
             f"{r['mode']}: answered by (all tasks) {r['answered_by']}; "
             f"(solved tasks) {r['answered_by_solvable']}"
+        )
+        print(
+            f"{r['mode']}: status counts {r['status_counts']}; "
+            f"sum of t_f over ok {r['t_f_sum_ok']!r}"
         )
     if args.json:
         summary = {"cold_median_s": cold_median, "rows": rows, "n": len(tasks)}
