@@ -167,6 +167,15 @@ class ArmModel:
         x = ca.vertcat(q, qd)
         self.ode = ca.Function("ode", [x, tau], [ca.vertcat(qd, qdd)], ["x", "tau"], ["xdot"])
 
+    def rk4_step(self, x, tau, h):
+        """One classical Runge-Kutta step of length ``h`` under constant ``tau`` (numbers or
+        CasADi symbols): the one RK4 of the project (environment, fast check)."""
+        k1 = self.ode(x, tau)
+        k2 = self.ode(x + h / 2 * k1, tau)
+        k3 = self.ode(x + h / 2 * k2, tau)
+        k4 = self.ode(x + h * k3, tau)
+        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
     def rhs(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Numeric state derivative [qd, qdd] for state x = [q, qd]."""
         return np.asarray(self.ode(x, tau)).ravel()

@@ -225,11 +225,7 @@ class ArmReachEnv(gym.Env):
             states = [x0]
             x = x0
             for _ in range(self.substeps):
-                k1 = arm.model.ode(x, tau)
-                k2 = arm.model.ode(x + h / 2 * k1, tau)
-                k3 = arm.model.ode(x + h / 2 * k2, tau)
-                k4 = arm.model.ode(x + h * k3, tau)
-                x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                x = arm.model.rk4_step(x, tau, h)
                 states.append(x)
             self._steppers[arm] = ca.Function("step", [x0, tau, h], [ca.horzcat(*states)])
         return self._steppers[arm]
