@@ -30,10 +30,10 @@ def test_compiled_function_matches_the_virtual_machine_and_is_cached(cache):
     fn = _function()
     rng = np.random.default_rng(0)
     X, Y = rng.normal(size=(3, 8)), rng.normal(size=(1, 4))
+    # armtraj's machines and CI have a C compiler; without one this test says so (the VM
+    # fallback is tested below with the compiler hidden)
+    assert shutil.which("cc") or shutil.which("gcc"), "no C compiler: install gcc"
     fast = compiled(fn)
-    if shutil.which("cc") is None and shutil.which("gcc") is None:
-        assert not fast.is_a("External")  # no compiler here: the VM stands in
-        return
     assert fast.is_a("External")
     for want, got in zip(fn(X, Y), fast(X, Y), strict=True):
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-14)

@@ -291,14 +291,22 @@ def test_bad_problem_file_names_the_file(tmp_path):
     assert proc.returncode == 2 and "--seed" in proc.stderr
 
 
-def test_paper_table_lists_paper_values_and_missing_scenarios(evaluated):
-    from armtraj.paper import case_path
+def test_paper_table_puts_each_methods_result_beside_the_papers_row():
+    """The table from result rows: ours in the case's row and method's column, an infeasible
+    answer named as such, a case a method did not run as a dash."""
+    from armtraj.eval.report import _paper_section, render_markdown
 
-    out, _ = evaluated
-    md = (out / "report.md").read_text()
-    section = md.split("The paper's Table 2 beside ours", 1)[1].split("\n## ", 1)[0]
-    for value in ("0.2282", "55.7482", "0.3562", "63.5554", "0.3275", "36.4543", "0.3144",
-                  "106.3900"):  # fmt: skip
-        assert value in section
-    for k in range(1, 5):
-        assert (f"case{k}.problem.json" in section) != case_path(k).exists()
+    rows = [
+        {"group": "paper", "task": "paper-case1", "method": "exact", "feasible": True,
+         "t_f": 0.22853, "wall_time_s": 1.234, "status": "ok"},
+        {"group": "paper", "task": "paper-case3", "method": "exact", "feasible": False,
+         "t_f": 0.4, "wall_time_s": 2.0, "status": "failed"},
+    ]  # fmt: skip
+    state = {"invocations": [{"config": {"paper_cases": True}}]}
+    md = render_markdown(_paper_section(rows, ["exact"], state))
+    lines = {line.split("|")[1].strip(): line for line in md.splitlines() if "| case " in line}
+    assert "0.2282" in lines["case 1"] and "55.7482" in lines["case 1"]
+    assert "0.2285" in lines["case 1"] and "1.234" in lines["case 1"]
+    assert "not feasible (failed)" in lines["case 3"] and "0.4000" not in lines["case 3"]
+    assert lines["case 2"].count("–") == 2 and "0.3562" in lines["case 2"]
+    assert "not run in this evaluation" not in md

@@ -63,7 +63,9 @@ def test_reproduce_paper_targets(reproduced):
         ref = PAPER_CASES[row["case"]]
         assert row["feasible"] is True, row
         assert abs(row["t_f"] / ref.paper_t_f - 1) <= ref.tolerance, row
-        assert row["solve_time_s"] < ref.paper_solve_time_s  # and far below, on 2 cores
+        # the paper took 36-106 s per case; each structure's one-off build included, ours
+        # take 2-6 s on 2 cores: a fifth of the paper's time leaves room for a loaded machine
+        assert row["solve_time_s"] < ref.paper_solve_time_s / 5, row
 
 
 @pytest.mark.parametrize(
