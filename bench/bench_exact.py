@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from armtraj.check.feasible import is_feasible
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.io import write_json
@@ -61,7 +62,7 @@ def run(cfg: BenchConfig) -> dict:
         statuses[traj.status] += 1
         if traj.status == "ok":
             t_f_sum += traj.t_f
-            feasible += verify(problem, traj).feasible
+            feasible += is_feasible(verify(problem, traj), traj)
     times = np.asarray(times)
     ok = statuses.get("ok", 0)
     return {

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from armtraj.check.feasible import is_feasible
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.eval.results import read_rows
@@ -135,7 +136,7 @@ def main() -> None:
         cold.append(time.perf_counter() - began)
         if args.reference is None:
             best = solve(p, starts=args.starts)
-            ok = best.status == "ok" and verify(p, best).feasible
+            ok = is_feasible(verify(p, best), best)
             reference.append(best.t_f if ok else None)
         print(f"exact {k + 1}/{len(tasks)}", file=sys.stderr, flush=True)
     cold_median = float(np.median(cold))
@@ -152,7 +153,7 @@ def main() -> None:
             fb = bool(info.get("fallback"))
             if not fb:
                 stages.append(info.get("stages", {}))
-            ok = traj.status == "ok" and verify(p, traj).feasible
+            ok = is_feasible(verify(p, traj), traj)
             outcomes.append((ok, fb, traj.t_f, traj.status))
             answers.append(answered_by(info))
             # the first candidate's check: kept where a rescue, certificate or fallback followed

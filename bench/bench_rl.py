@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from armtraj.check.feasible import is_feasible
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.envs.baselines import EnvConfig, Policy, load_policy, rollout
@@ -37,7 +38,7 @@ def _exact_rows(dist, name: str, seed: int, n: int, starts: int, cache: Path) ->
             continue
         problem = dist.sample(seed, i)
         traj = solve(problem, starts=starts)
-        feasible = traj.status == "ok" and verify(problem, traj).feasible
+        feasible = is_feasible(verify(problem, traj), traj)
         row = {
             "distribution": name,
             "seed": seed,
@@ -114,8 +115,8 @@ def main() -> None:
                 "circles": len(problem.circles),
                 "outcome": traj.extra["outcome"],
                 "env_ok": traj.status == "ok",
-                "feasible": report.feasible,
-                "t_f": traj.t_f if report.feasible else None,
+                "feasible": is_feasible(report, traj),
+                "t_f": traj.t_f if is_feasible(report, traj) else None,
                 "steps": len(traj.tau),
                 "inference_s": traj.extra["inference_time_per_step_s"],
                 "rollout_s": wall,

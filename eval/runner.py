@@ -15,6 +15,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from armtraj.check.feasible import is_feasible
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.errors import InputError
@@ -209,7 +210,7 @@ def _record_death(out: Path, spec: MethodSpec, task: Task, code: int, phase: str
         method=spec.name,
         group=task.group,
         status="failed",
-        feasible=report.feasible,
+        feasible=is_feasible(report, traj),
         t_f=None,
         wall_time_s=None,
         iterations=0,

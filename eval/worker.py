@@ -19,6 +19,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from armtraj.check.feasible import is_feasible
 from armtraj.check.verifier import verify
 from armtraj.eval.methods import MethodOptions, MethodSpec
 from armtraj.eval.results import RUNS, append_rows, make_row, problem_path, trajectory_path
@@ -113,7 +114,7 @@ def run_job(job: dict) -> int:
             method=spec.name,
             group=t.get("group", "main"),
             status=stored.status,
-            feasible=bool(report is not None and report.feasible),
+            feasible=bool(report is not None and is_feasible(report, stored)),
             t_f=stored.t_f if len(stored.t) else None,
             wall_time_s=wall,
             iterations=int(stored.iterations),

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import shlex
 import sys
 from pathlib import Path
@@ -11,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from armtraj.check.verifier import verify
+from armtraj.check.feasible import is_feasible, verified
 from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK, print_json
 from armtraj.datagen.distributions import get_distribution
 from armtraj.envs.baselines import load_policy, resolve_config, rollout, train
@@ -95,8 +94,7 @@ def _eval(args: argparse.Namespace) -> int:
     rows = []
     for name, problem in tqdm(tasks, unit="task", mininterval=5.0):
         traj = rollout(policy, problem)
-        report = verify(problem, traj)
-        traj = dataclasses.replace(traj, extra={**traj.extra, "verify": report.to_dict()})
+        traj, report = verified(problem, traj)
         traj.save(out / f"{name}.json")
         if not Path(args.problems).is_dir():  # drawn here: write them beside their rollouts
             (out / "problems").mkdir(parents=True, exist_ok=True)
@@ -106,7 +104,7 @@ def _eval(args: argparse.Namespace) -> int:
                 "task": name,
                 "status": traj.status,
                 "outcome": traj.extra["outcome"],
-                "feasible": report.feasible,
+                "feasible": is_feasible(report, traj),
                 "t_f": traj.t_f,
                 "inference_time_per_step_s": traj.extra["inference_time_per_step_s"],
                 "reason": report.reason,
