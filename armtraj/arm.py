@@ -167,10 +167,11 @@ class ArmModel:
         x = ca.vertcat(q, qd)
         self.ode = ca.Function("ode", [x, tau], [ca.vertcat(qd, qdd)], ["x", "tau"], ["xdot"])
 
-    def rk4_step(self, x, tau, h):
+    def rk4_step(self, x, tau, h, k1=None):
         """One classical Runge-Kutta step of length ``h`` under constant ``tau`` (numbers or
-        CasADi symbols): the one RK4 of the project (environment, fast check)."""
-        k1 = self.ode(x, tau)
+        CasADi symbols), from ``k1 = ode(x, tau)`` where the caller has it already: the one
+        RK4 of the project (environment, fast check)."""
+        k1 = self.ode(x, tau) if k1 is None else k1
         k2 = self.ode(x + h / 2 * k1, tau)
         k3 = self.ode(x + h / 2 * k2, tau)
         k4 = self.ode(x + h * k3, tau)

@@ -150,14 +150,14 @@ class FastChecker:
         tau, h = ca.SX.sym("tau", n), ca.SX.sym("h")
         # A fine step carries f(x) along (first same as last: still four evaluations a step)
         # and bounds everything between its two nodes.
-        x1 = _rk4(ode, x, f, tau, h)
+        x1 = arm.model.rk4_step(x, tau, h, k1=f)
         f1 = ode(x1, tau)
         bounds = _span_bounds(arm, x, f, x1, f1, h, tool)
         points = arm.model.joint_positions(x1[:n])[:, 1:]
         fine = ca.Function(
             "fine_step", [ca.vertcat(x, f), tau, h], [ca.vertcat(x1, f1), bounds, ca.vec(points)]
         )
-        coarse = ca.Function("coarse_step", [x, tau, h], [_rk4(ode, x, ode(x, tau), tau, h)])
+        coarse = ca.Function("coarse_step", [x, tau, h], [arm.model.rk4_step(x, tau, h)])
         # One interval: S steps of dt / S, and S / ratio steps of ratio dt / S from the
         # coarse state (its own trajectory, so the comparison sees the accumulated error).
         z = ca.MX.sym("z", 4 * n)
@@ -337,14 +337,6 @@ class FastChecker:
 
 def _with_origin(p: np.ndarray) -> np.ndarray:
     return np.concatenate([np.zeros(p.shape[:-2] + (1, 2)), p], axis=-2)
-
-
-def _rk4(ode, x, k1, tau, h):
-    """One classic RK4 step from x, whose derivative k1 is given."""
-    k2 = ode(x + h / 2 * k1, tau)
-    k3 = ode(x + h / 2 * k2, tau)
-    k4 = ode(x + h * k3, tau)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def _span_bounds(arm: Arm, xa, fa, xb, fb, h, tool: bool) -> ca.SX:
