@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from armtraj.check.feasible import is_feasible, verified
 from armtraj.check.verifier import verify
@@ -21,6 +22,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("problem", help="armtraj.problem/1 JSON file")
     p.add_argument("-o", "--out", required=True, help="trajectory JSON to write")
     p.add_argument("--starts", type=int, default=1, help="multi-start count (default 1)")
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        metavar="SEC",
+        help="wall-clock budget (s): past it no new start begins and the running one stops",
+    )
     p.add_argument("--plot", help="also write a figure (PNG)")
     p.set_defaults(handler=_solve)
 
@@ -44,8 +51,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _solve(args: argparse.Namespace) -> int:
     if args.starts < 1:
         raise InputError(f"--starts: must be at least 1, got {args.starts}")
+    budget = args.time_budget
+    if budget is not None and not (budget > 0 and math.isfinite(budget)):
+        raise InputError(f"--time-budget: must be a positive number of seconds, got {budget}")
     problem = Problem.load(args.problem)
-    traj, report = verified(problem, solve(problem, starts=args.starts))
+    traj, report = verified(problem, solve(problem, starts=args.starts, time_budget_s=budget))
     traj.save(args.out)
     if args.plot:
         plot_trajectory(problem, traj, args.plot)

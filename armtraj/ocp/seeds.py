@@ -15,6 +15,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from armtraj.arm import tool_velocity_np
 from armtraj.geometry import circle_gaps, pose_clearance
 from armtraj.problem import Problem
 from armtraj.trajectory import Guess
@@ -33,7 +34,8 @@ class SeedConfig:
 
 
 def path_guess(problem: Problem, waypoints: np.ndarray, N: int, cfg: SeedConfig) -> Guess:
-    """Resample a polyline through joint space onto N intervals, with a trapezoidal timing."""
+    """Resample a polyline through joint space onto N intervals, with a trapezoidal timing:
+    a cruise at ``cfg.speed`` of the speed limits, and of the tool-speed limit if set."""
     waypoints = np.asarray(waypoints, float)
     vmax = np.asarray(problem.arm.velocity_limit)
     seg = np.max(np.abs(np.diff(waypoints, axis=0)) / vmax, axis=1)
@@ -59,6 +61,13 @@ def path_guess(problem: Problem, waypoints: np.ndarray, N: int, cfg: SeedConfig)
     qd = np.gradient(q, t, axis=0)
     qd[0] = qd[-1] = 0.0
     qd = np.clip(qd, -vmax, vmax)
+    if problem.tool_speed_limit is not None:
+        # Slower where the tool would outrun its limit at that timing (only then: a guess
+        # that keeps it already is left as it was).
+        peak = float(np.max(np.linalg.norm(tool_velocity_np(problem.arm, q, qd), axis=-1)))
+        stretch = peak / (cfg.speed * problem.tool_speed_limit)
+        if stretch > 1:
+            t_f, qd = t_f * stretch, qd / stretch
     return Guess(t_f=t_f, q=q, qd=qd, tau=np.zeros((N, q.shape[1])))
 
 

@@ -21,13 +21,23 @@ class OCPConfig:
     max_iter: int = 1000  #: IPOPT iteration cap
     tol: float = 1e-8  #: IPOPT convergence tolerance
     max_cpu_time: float = 60.0  #: per-solve time limit (s); past it the solve is `failed`
-    t_max: float = 10.0  #: upper bound on t_f (s)
+    #: floor of the upper bound on t_f (s); a task whose own time scale is longer (slow
+    #: speed or tool-speed limits, long detours) gets a bound from it (`time_bound`)
+    t_max: float = 10.0
+    #: margin (rad) kept from joint limits at every node: IPOPT's bound relaxation and the
+    #: simulation's drift from the collocation states are far below it; ``solve`` widens it
+    #: by what the verifier measures between nodes if that is ever more
+    joint_backoff: float = 1e-5
 
     def __post_init__(self) -> None:
         if self.N < 2 or self.substeps < 1 or self.body_points < 2:
             raise ValueError("OCPConfig: N >= 2, substeps >= 1 and body_points >= 2 required")
         if not 0 <= self.speed_backoff < 0.1:
             raise ValueError("OCPConfig.speed_backoff: must be in [0, 0.1)")
+        if not 0 <= self.joint_backoff < 0.1:
+            raise ValueError("OCPConfig.joint_backoff: must be in [0, 0.1) rad")
+        if not self.t_max > 0 or not self.max_cpu_time > 0:
+            raise ValueError("OCPConfig: t_max and max_cpu_time must be positive")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,11 @@ Discretisation (chosen by measurement over RK4 multiple shooting and explicit mi
   in its range (the requirement falls off steeply outside, so it never binds there).
 
 Start, goal, limits and joint limits enter as variable bounds, circles, clearance and the
-tool-speed limit as parameters, so one built solver serves every task of its structure.
+tool-speed limit as parameters, so one built solver serves every task of its structure. Joint
+limits are backed off by `OCPConfig.joint_backoff` (they hold at the nodes only, and the
+verifier allows no excess). The bound on t_f follows the task's own time scale
+(`time_bound`), and a solve can be given a wall-clock deadline, past which IPOPT is stopped
+from its iteration callback.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from functools import cached_property, lru_cache
 import casadi as ca
 import numpy as np
 
-from armtraj.arm import MOUNT_RADIUS
+from armtraj.arm import MOUNT_RADIUS, joint_positions_np
 from armtraj.geometry import Body
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.problem import Problem
@@ -40,6 +44,65 @@ from armtraj.trajectory import Guess, Trajectory
 
 IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 IPOPT_INFEASIBLE = {"Infeasible_Problem_Detected"}
+#: IPOPT's status when the iteration callback asked it to stop (the deadline passed).
+IPOPT_STOPPED = "User_Requested_Stop"
+#: The bound on t_f is at least this many times the task's own lower bound on t_f.
+TIME_BOUND_FACTOR = 5.0
+#: ... and at least this many times the initial guess's t_f (a detour's own length).
+GUESS_BOUND_FACTOR = 2.0
+
+
+def time_bound(problem: Problem, config: OCPConfig, guess_t_f: float | None = None) -> float:
+    """Upper bound on t_f for one task: ``config.t_max``, or more where the task is slow.
+
+    A lower bound on the motion time is the slowest joint's distance at its speed limit, or
+    the tool's straight-line distance at the tool-speed limit; the bound is
+    `TIME_BOUND_FACTOR` times that, and `GUESS_BOUND_FACTOR` times the guess's t_f (a path
+    round an obstacle is longer than the straight one), floored at ``config.t_max``. A slow
+    limit thus means a long motion, not an infeasible NLP that IPOPT fights to its time limit.
+    """
+    start, goal = np.asarray(problem.start, float), np.asarray(problem.goal, float)
+    arm = problem.arm
+    lower = float(np.max(np.abs(goal - start) / np.asarray(arm.velocity_limit)))
+    if problem.tool_speed_limit is not None:
+        ends = joint_positions_np(arm, np.stack([start, goal]))[:, -1]
+        lower = max(lower, float(np.linalg.norm(ends[1] - ends[0])) / problem.tool_speed_limit)
+    bound = max(config.t_max, TIME_BOUND_FACTOR * lower)
+    if guess_t_f is not None and math.isfinite(guess_t_f):
+        bound = max(bound, GUESS_BOUND_FACTOR * guess_t_f)
+    return bound
+
+
+class _Deadline(ca.Callback):
+    """IPOPT's iteration callback: asks it to stop once a wall-clock deadline has passed.
+
+    One Python call per iteration (microseconds against an iteration's milliseconds); with no
+    deadline set it never stops anything, so the iterates are those of a solver without it."""
+
+    def __init__(self, n_x: int, n_g: int, n_p: int):
+        ca.Callback.__init__(self)
+        self.deadline: float | None = None
+        self._sizes = {"x": n_x, "f": 1, "g": n_g, "lam_x": n_x, "lam_g": n_g, "lam_p": n_p}
+        self.construct("armtraj_deadline", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._sizes.get(ca.nlpsol_out(i), 0), 1)
+
+    def eval(self, arg):
+        late = self.deadline is not None and time.perf_counter() > self.deadline
+        return [1.0 if late else 0.0]
 
 
 def _soft_body_height(body: Body, x):
@@ -54,11 +117,14 @@ def _soft_body_height(body: Body, x):
 
 @dataclass(frozen=True)
 class OCPSolution:
-    """One solve: the trajectory and IPOPT's multipliers, to warm-start a re-solve."""
+    """One solve: the trajectory, IPOPT's multipliers (to warm-start a re-solve), the states
+    at every collocation node (to start a finer grid), and whether the deadline stopped it."""
 
     trajectory: Trajectory
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
+    nodes: np.ndarray | None = None  #: (K+1) x 2n
+    timed_out: bool = False  #: IPOPT was stopped at the wall-clock deadline
 
     def warm_guess(self) -> Guess:
         """The solution as a guess for a warm re-solve of the same structure."""
@@ -149,7 +215,9 @@ class MinTimeOCP:
             xs = ca.SX.sym("x", 2 * n)
             v = model.tool_velocity(xs[:n], xs[n:])
             speed2 = ca.Function("tool_speed2", [xs], [ca.dot(v, v)])
-            add(speed2.map(K + 1)(X) - P_tool**2, "nonpos")
+            # Relative to the limit: IPOPT's feasibility tolerance then means the same for
+            # a limit of 1 m/s and of 1 um/s.
+            add(speed2.map(K + 1)(X) / P_tool**2 - 1, "nonpos")
 
         # Node-major layout: each node's state, each interval's torque, contiguous.
         w = ca.vertcat(T, ca.vec(X), ca.vec(U), ca.vec(TH))
@@ -166,10 +234,12 @@ class MinTimeOCP:
             "error_on_fail": False,
         }
         opts.update({f"ipopt.{k}": v for k, v in ipopt.items()})
-        self._nlp, self._solver_options = nlp, opts
         self.n_w = w.numel()
         self.n_g = sum(size for _, size in self._g_kinds)
         self._n_theta = TH.numel()
+        self._deadline = _Deadline(self.n_w, self.n_g, nlp["p"].numel())
+        opts["iteration_callback"] = self._deadline
+        self._nlp, self._solver_options = nlp, opts
 
     def _radau_residual(self, model, tau_max: np.ndarray) -> ca.Function:
         """Radau IIA collocation of one interval in inverse-dynamics form (no mass-matrix solve).
@@ -238,26 +308,68 @@ class MinTimeOCP:
         s_node = np.concatenate([[0.0], (np.arange(self.N)[:, None] + self._node_fraction).ravel()])
         return np.stack([np.interp(s_node, s_knot, x[:, i]) for i in range(x.shape[1])], 1)
 
-    def bounds(self, problem: Problem, speed_backoff: float | None = None):
-        """Variable and constraint bounds and parameter vector for one task."""
+    def resampled(self, solution: OCPSolution) -> Guess:
+        """A guess on this grid from a solution on a coarser one (its N divides this N, same
+        substeps): the same piecewise-constant torques and t_f, the states from each coarse
+        interval's collocation polynomial at the fine nodes (no multipliers)."""
+        traj, nodes = solution.trajectory, solution.nodes
+        coarse, M, n = traj.n_intervals, self.M, self.n
+        if nodes is None or coarse < 1 or self.N % coarse or nodes.shape != (coarse * M + 1, 2 * n):
+            raise ValueError(f"resampled: needs node states of a grid whose N divides {self.N}")
+        r = self.N // coarse
+        grid = np.append(0.0, self._node_fraction)  # local times of an interval's nodes
+        local = ((np.arange(r)[:, None] + grid[None, 1:]) / r).ravel()  # fine nodes, one interval
+        basis = np.ones((len(local), M + 1))
+        for j in range(M + 1):
+            for m in range(M + 1):
+                if m != j:
+                    basis[:, j] *= (local - grid[m]) / (grid[j] - grid[m])
+        blocks = nodes[: coarse * M].reshape(coarse, M, 2 * n)
+        ends = nodes[M::M][:, None]  # each interval's end node (the last Radau point)
+        per = np.concatenate([blocks, ends], axis=1)  # (coarse, M+1, 2n)
+        fine = np.einsum("pj,kjs->kps", basis, per).reshape(-1, 2 * n)
+        fine = np.concatenate([nodes[:1], fine])
+        knots = fine[::M]
+        tau = np.repeat(np.asarray(traj.tau), r, axis=0)
+        return Guess(traj.t_f, knots[:, :n], knots[:, n:], tau, nodes=fine)
+
+    def bounds(
+        self,
+        problem: Problem,
+        speed_backoff: float | None = None,
+        *,
+        joint_backoff: float | None = None,
+        t_max: float | None = None,
+    ):
+        """Variable and constraint bounds and parameter vector for one task.
+
+        ``speed_backoff`` (relative) and ``joint_backoff`` (rad) default to the config's;
+        ``t_max``, the bound on t_f, to `time_bound`."""
         arm, n, K = problem.arm, self.n, self.K
         cfg = self.config
         backoff = cfg.speed_backoff if speed_backoff is None else speed_backoff
         vmax = np.asarray(arm.velocity_limit) * (1 - backoff)
+        t_max = time_bound(problem, cfg) if t_max is None else t_max
         inf = np.inf
         if arm.joint_limits is not None:
-            qlo, qhi = np.asarray(arm.joint_limits).T
+            qlo, qhi = np.asarray(arm.joint_limits, float).T
+            margin = cfg.joint_backoff if joint_backoff is None else joint_backoff
+            margin = np.minimum(margin, 0.25 * (qhi - qlo))
+            qlo, qhi = qlo + margin, qhi - margin
         else:
             qlo, qhi = np.full(n, -inf), np.full(n, inf)
         x_lb = np.tile(np.concatenate([qlo, -vmax]), (K + 1, 1))
         x_ub = np.tile(np.concatenate([qhi, vmax]), (K + 1, 1))
         rest = np.zeros(n)
+        # A goal on a joint limit is aimed at from just inside it (well within the goal
+        # tolerance): at the limit itself the simulation's last digits would cross it.
+        goal = np.clip(np.asarray(problem.goal, float), qlo, qhi)
         x_lb[0] = x_ub[0] = np.concatenate([problem.start, rest])
-        x_lb[-1] = x_ub[-1] = np.concatenate([problem.goal, rest])
+        x_lb[-1] = x_ub[-1] = np.concatenate([goal, rest])
         theta = np.full((self._n_theta // self.N, self.N), inf)
         ones = np.ones((self.N, n))
         lbx = self.pack(1e-3, x_lb, -ones, -theta)
-        ubx = self.pack(cfg.t_max, x_ub, ones, theta)
+        ubx = self.pack(t_max, x_ub, ones, theta)
 
         lbg, ubg = [], []
         for kind, size in self._g_kinds:
@@ -274,8 +386,6 @@ class MinTimeOCP:
         C = len(problem.circles)
         if not C:
             return np.zeros((0, self.N))
-        from armtraj.arm import joint_positions_np
-
         p = joint_positions_np(problem.arm, q)  # (N+1, n+1, 2)
         mid = 0.5 * (p[:-1] + p[1:])  # per interval average pose
         theta = np.zeros((self.n * C, self.N))
@@ -291,10 +401,22 @@ class MinTimeOCP:
         return theta
 
     def solve(
-        self, problem: Problem, guess: Guess, *, speed_backoff: float | None = None
+        self,
+        problem: Problem,
+        guess: Guess,
+        *,
+        speed_backoff: float | None = None,
+        joint_backoff: float | None = None,
+        deadline: float | None = None,
     ) -> OCPSolution:
-        """Solve one task from one initial guess; never raises for solver failures."""
-        lbx, ubx, lbg, ubg, p = self.bounds(problem, speed_backoff)
+        """Solve one task from one initial guess; never raises for solver failures.
+
+        ``deadline`` is a `time.perf_counter` time past which IPOPT is stopped (the result is
+        then ``failed`` with ``timed_out`` set); the bound on t_f is `time_bound`."""
+        t_max = time_bound(problem, self.config, guess.t_f)
+        lbx, ubx, lbg, ubg, p = self.bounds(
+            problem, speed_backoff, joint_backoff=joint_backoff, t_max=t_max
+        )
         u0 = np.clip(guess.tau / np.asarray(problem.arm.torque_limit), -1, 1)
         x0 = self.nodes_of(guess)
         w0 = self.pack(guess.t_f, x0, u0, self.theta_guess(problem, guess.q))
@@ -304,6 +426,7 @@ class MinTimeOCP:
         if guess.lam_g is not None:
             args["lam_g0"] = guess.lam_g
         started = time.perf_counter()
+        self._deadline.deadline = deadline
         try:
             sol = self.solver(**args)
         except RuntimeError as err:  # evaluation errors (NaN) end as a recorded failure
@@ -315,6 +438,8 @@ class MinTimeOCP:
                 solve_time_s=time.perf_counter() - started,
             )
             return OCPSolution(failure)
+        finally:
+            self._deadline.deadline = None
         elapsed = time.perf_counter() - started
         stats = self.solver.stats()
         ret = stats.get("return_status", "unknown")
@@ -324,6 +449,9 @@ class MinTimeOCP:
         elif ret in IPOPT_INFEASIBLE:
             status = "infeasible"
             message = "believed: IPOPT converged to a point of local infeasibility"
+        elif ret == IPOPT_STOPPED and deadline is not None:
+            status = "failed"
+            message = f"stopped at the deadline after {stats.get('iter_count', 0)} iterations"
         else:
             status, message = "failed", f"IPOPT: {ret}"
         knots = x_nodes[:: self.M]
@@ -342,6 +470,8 @@ class MinTimeOCP:
             traj,
             lam_x=np.asarray(sol["lam_x"]).ravel(),
             lam_g=np.asarray(sol["lam_g"]).ravel(),
+            nodes=x_nodes,
+            timed_out=ret == IPOPT_STOPPED and deadline is not None,
         )
 
 

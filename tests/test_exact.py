@@ -1,0 +1,194 @@
+"""The exact solver's robustness: joint-limit back-off, verifying starts in order of t_f, drift
+repaired (polish, finer grid), the time budget and a bound on t_f from the task."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import armtraj.ocp.exact as exact
+from armtraj.arm import tool_velocity_np
+from armtraj.check.verifier import verify
+from armtraj.cli.app import main
+from armtraj.ocp.exact import solve
+from armtraj.ocp.polish import polish
+from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
+from armtraj.ocp.structure import OCPConfig, Structure
+from armtraj.ocp.transcription import ocp_for, time_bound
+from armtraj.paper import load_case
+from armtraj.problem import Problem
+
+
+def _with_arm(problem: Problem, **changes) -> Problem:
+    return replace(problem, arm=replace(problem.arm, name="", **changes))
+
+
+@pytest.fixture(scope="module")
+def case1() -> Problem:
+    return load_case(1)
+
+
+@pytest.fixture(scope="module")
+def slow_gravity(case1) -> Problem:
+    """HERA under gravity at a fifth of its speed limits: a 1.15 s motion held up against
+    gravity, whose open-loop simulation drifts off the N = 50 collocation (3.5e-3 rad)."""
+    slow = tuple(v * 0.2 for v in case1.arm.velocity_limit)
+    return _with_arm(case1, gravity=9.81, velocity_limit=slow)
+
+
+def test_an_active_joint_limit_holds_between_the_nodes():
+    # A hera-reach draw (seed 5, index 10) with q2 capped just under its unconstrained peak:
+    # bounded only at the nodes, the simulation crossed it by 2.3e-6 rad, and the verifier
+    # allows no excess.
+    problem = Problem(
+        arm=replace(load_case(1).arm, name="", joint_limits=((-4.0, 4.0), (-4.0, 1.993))),
+        start=(2.356, 0.0),
+        goal=(0.4682198038271296, 1.3674437299911566),
+        circles=(
+            (-0.2119635170375005, 0.004404193246832766, 0.025104785186967533),
+            (-0.0301139650599967, 0.17405461883953782, 0.029917886072789897),
+            (-0.1640549021438796, 0.2321516439300988, 0.026497819109396237),
+        ),
+    )
+    traj = solve(problem)
+    report = verify(problem, traj)
+    assert traj.status == "ok" and report.feasible, (traj.message, report.reason)
+    assert report.joint_limit_gap >= 0
+    assert traj.q[:, 1].max() > 1.993 - 1e-3  # the limit is active
+    assert traj.extra["joint_backoff"] >= OCPConfig().joint_backoff
+
+
+def test_a_goal_on_a_joint_limit_is_aimed_at_from_inside(case1):
+    lo = case1.goal[0]  # the goal's shoulder angle is the lower limit
+    problem = _with_arm(case1, joint_limits=((lo, 3.2), (-2.5, 2.5)))
+    ocp = ocp_for(Structure.of(problem), OCPConfig())
+    lbx, ubx, *_ = ocp.bounds(problem)
+    _, x_lb, _ = ocp.unpack(lbx)
+    assert x_lb[-1, 0] == pytest.approx(lo + OCPConfig().joint_backoff)
+    assert x_lb[0, 0] == case1.start[0]  # the start is where the simulation starts
+
+
+def test_a_slower_start_that_verifies_is_kept_when_the_fastest_fails(case1, monkeypatch):
+    calls = []
+
+    def strict(problem, traj, cfg=None):  # rejects the first start verified, for good
+        report = verify(problem, traj, cfg)
+        calls.append(traj.t_f)
+        if len(calls) == 1:
+            return replace(report, feasible=False, reason="torque 2.000000 x limit")
+        return report
+
+    monkeypatch.setattr(exact, "verify", strict)
+    traj = solve(case1, starts=2)
+    t_f = traj.extra["start_t_f"]
+    assert traj.status == "ok", traj.message
+    assert calls[0] == min(t_f)  # verified in order of t_f
+    fastest = int(np.argmin(t_f))
+    assert traj.extra["start_won"] == 1 - fastest
+    assert traj.extra["start_verified"][fastest] is False
+    assert traj.extra["start_verified"][1 - fastest] is True
+    assert traj.t_f == pytest.approx(max(t_f))
+
+
+def test_every_start_rejected_is_an_honest_failure(case1, monkeypatch):
+    def reject(problem, traj, cfg=None):
+        return replace(verify(problem, traj, cfg), feasible=False, reason="torque 2 x limit")
+
+    monkeypatch.setattr(exact, "verify", reject)
+    traj = solve(case1, starts=2)
+    assert traj.status == "failed"
+    assert "verifier rejects every one" in traj.message and "torque" in traj.message
+    assert traj.extra["start_won"] is None and traj.extra["start_verified"] == [False, False]
+
+
+def test_drift_under_gravity_is_polished_away(slow_gravity):
+    problem = slow_gravity
+    traj = solve(problem)
+    report = verify(problem, traj)
+    assert traj.status == "ok" and report.feasible, (traj.message, report.reason)
+    assert "polish" in traj.extra["repairs"]
+    assert traj.extra["polish"]["max_state_change"] < 1e-3  # a correction, not a new path
+
+
+def test_polish_connects_start_knots_and_goal(slow_gravity):
+    raw = solve(slow_gravity, check=False)
+    before = verify(slow_gravity, raw)
+    assert before.goal_q_error > 1e-3  # the drift this repairs
+    after = verify(slow_gravity, polish(slow_gravity, raw))
+    assert after.goal_q_error < 1e-6 and after.goal_qd_error < 1e-5
+
+
+def test_without_polish_a_finer_grid_repairs_drift(slow_gravity, monkeypatch):
+    monkeypatch.setattr(exact, "polish", lambda problem, traj: None)
+    traj = solve(slow_gravity)
+    assert traj.status == "ok" and verify(slow_gravity, traj).feasible, traj.message
+    assert traj.extra["N"] == 100 and traj.extra["refinements"] == 1
+    assert traj.n_intervals == 100
+
+
+def test_a_finer_grid_starts_from_the_coarse_solution(case1):
+    coarse = ocp_for(Structure.of(case1), OCPConfig(N=10))
+    fine = ocp_for(Structure.of(case1), OCPConfig(N=20))
+    seed = path_guess(case1, seed_paths(case1, SeedConfig(), 1)[0], 10, SeedConfig())
+    solution = coarse.solve(case1, seed)
+    guess = fine.resampled(solution)
+    assert guess.t_f == solution.trajectory.t_f
+    np.testing.assert_array_equal(guess.tau[::2], solution.trajectory.tau)
+    np.testing.assert_array_equal(guess.tau[1::2], solution.trajectory.tau)
+    np.testing.assert_allclose(guess.q[::2], solution.trajectory.q, atol=1e-12)
+    np.testing.assert_allclose(guess.nodes[::6], solution.nodes[::3], atol=1e-12)
+
+
+def test_the_bound_on_t_f_follows_a_slow_task(case1):
+    cfg = OCPConfig()
+    assert time_bound(case1, cfg) == cfg.t_max  # ordinary tasks: as before
+    crawl = replace(case1, tool_speed_limit=1e-6)
+    assert time_bound(crawl, cfg) > 1e5  # ~0.15 m at 1 um/s
+    assert time_bound(case1, cfg, guess_t_f=8.0) == 16.0
+
+
+def test_a_time_budget_stops_a_hopeless_multistart(case1):
+    # At 1 um/s the motion takes 41 hours; before, t_f <= 10 s made the NLP infeasible and
+    # 4 starts ran into IPOPT's time limit one after another (216 s).
+    crawl = replace(case1, tool_speed_limit=1e-6)
+    began = time.perf_counter()
+    traj = solve(crawl, starts=4, time_budget_s=1.5)
+    elapsed = time.perf_counter() - began
+    assert elapsed < 1.5 + 1.5, elapsed
+    assert traj.status in ("failed", "infeasible")
+    assert "time budget of 1.5 s ran out" in traj.message
+    assert traj.extra["budget_ran_out"] is True and traj.extra["starts_tried"] < 4
+
+
+def test_a_budget_that_suffices_changes_nothing(case1):
+    plain = solve(case1)
+    budgeted = solve(case1, time_budget_s=60.0)
+    assert budgeted.status == "ok" and budgeted.t_f == plain.t_f
+    assert budgeted.extra["budget_ran_out"] is False
+    assert "budget_ran_out" not in plain.extra
+    with pytest.raises(ValueError, match="time_budget_s"):
+        solve(case1, time_budget_s=0.0)
+
+
+def test_cli_solve_time_budget(tmp_path, capsys):
+    out = tmp_path / "t.json"
+    problem = str(tmp_path / "p.json")
+    load_case(1).save(problem)
+    assert main(["solve", problem, "-o", str(out), "--time-budget", "-1"]) == 2
+    assert "--time-budget" in capsys.readouterr().err
+    assert main(["solve", problem, "-o", str(out), "--time-budget", "60"]) == 0
+    assert '"status": "ok"' in capsys.readouterr().out
+
+
+def test_seeds_keep_to_the_tool_speed_limit(case1):
+    path = seed_paths(case1, SeedConfig(), 1)[0]
+    free = path_guess(case1, path, 50, SeedConfig())
+    assert path_guess(replace(case1, tool_speed_limit=10.0), path, 50, SeedConfig()).t_f == free.t_f
+    crawl = replace(case1, tool_speed_limit=1e-3)
+    guess = path_guess(crawl, path, 50, SeedConfig())
+    speed = np.linalg.norm(tool_velocity_np(crawl.arm, guess.q, guess.qd), axis=-1)
+    assert speed.max() <= SeedConfig().speed * 1e-3 * (1 + 1e-9)
+    assert guess.t_f > 100 * free.t_f
