@@ -36,9 +36,11 @@ def _modules() -> dict[str, Path]:
             rel = path.relative_to(folder).with_suffix("")
             parts = [p for p in rel.parts if p != "__init__"]
             name = ".".join([package, *parts])
-            if package == "armtraj" and parts and parts[0] in {
-                p.split(".")[1] for p in FOLDERS if p != "armtraj"
-            }:
+            if (
+                package == "armtraj"
+                and parts
+                and parts[0] in {p.split(".")[1] for p in FOLDERS if p != "armtraj"}
+            ):
                 continue
             mods[name] = path
     return mods
@@ -153,10 +155,14 @@ def test_public_names_are_not_shadowed_by_submodules():
         mod = importlib.import_module(package)
         for name in getattr(mod, "__all__", []):
             assert f"{package}.{name}" not in modules, f"{package}.{name} is also a submodule"
+    for name in modules:  # every module imported: no submodule may replace a public name
+        if not name.endswith("__main__"):
+            importlib.import_module(name)
     import armtraj
 
-    for name in armtraj.__all__:  # after every submodule was imported, still the public name
-        assert not type(getattr(armtraj, name)).__name__ == "module", name
+    for name in armtraj.__all__:
+        assert type(getattr(armtraj, name)).__name__ != "module", name
+    assert callable(armtraj.verify) and callable(armtraj.solve) and callable(armtraj.plan)
 
 
 def _readme_example() -> str:
