@@ -279,4 +279,7 @@ def test_a_plan_call_keeps_its_time_budget():
     traj = planner.plan(crawl, "project")
     elapsed = time.perf_counter() - began
     assert elapsed < 3.0 + 2.0, elapsed  # the budget, plus one IPOPT iteration's overshoot
-    assert traj.status in ("failed", "infeasible") and traj.message
+    if traj.status == "ok":  # a 1e-6 m/s motion exists (some 40 hours long)
+        assert verify(crawl, traj).feasible and traj.t_f > 1e4
+    else:
+        assert traj.plan.answered_by == "fallback" and "budget" in traj.message
