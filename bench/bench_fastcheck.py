@@ -23,8 +23,13 @@ Prints how many the reference rejects, how many of those the fast check passes (
 how many it rejects that the reference passes (its conservatism), and both median times;
 then the same per family and placement.
 
-    python bench/bench_fastcheck.py --n 2000            # about 10 minutes on one core
-    nohup python bench/bench_fastcheck.py --n 10000 > fastcheck-10k.log 2>&1 &
+    python bench/bench_fastcheck.py --n 2000            # about 5 minutes on one core
+    nohup python bench/bench_fastcheck.py --n 10000 > fastcheck-10k.log 2>&1 &   # 25 min
+
+Seed 0, 10^4 trajectories (394 solved tasks): the reference rejects 4340, the fast check
+passes none of them and rejects 176 of the 5660 it passes (114 of them bumps of custom
+bodies, where the profile's slope and curvature set the margins); medians 1.29 ms against
+68 ms.
 """
 
 from __future__ import annotations
