@@ -324,6 +324,19 @@ def test_cli_verify_prints_json_and_exit_codes(solved, tmp_path):
     assert report["feasible"] is False and "goal" in report["reason"]
 
 
+def test_cli_verify_takes_a_foreign_trajectory_with_only_its_motion(solved, tmp_path):
+    """Reproduces `verify` refusing a file without `method` ("method: missing", exit 2)."""
+    tmp, _ = solved
+    d = json.loads((tmp / "t.json").read_text())
+    foreign = _write(tmp_path, "foreign.json", {k: d[k] for k in ("t", "q", "qd", "tau")})
+    res = _run("verify", str(tmp / "p.json"), str(foreign))
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["feasible"] is True
+    torn = _write(tmp_path, "torn.json", {k: d[k] for k in ("t", "q", "qd")})
+    res = _run("verify", str(tmp / "p.json"), str(torn))
+    assert res.returncode == 2 and "missing tau" in res.stderr and "Traceback" not in res.stderr
+
+
 def test_cli_plot_writes_png(solved, tmp_path):
     tmp, _ = solved
     out = tmp_path / "fig" / "f.png"
