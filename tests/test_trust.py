@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 
+import numpy as np
 import pytest
 
 from armtraj.check.verifier import verify
@@ -72,3 +73,25 @@ def test_every_ok_verifies_on_three_links_with_and_without_gravity():
         traj = solve(problem, starts=1)
         assert traj.status == "ok", (extra, traj.message)
         assert verify(problem, traj).feasible
+
+
+def test_tasks_with_more_circles_than_the_model_saw_are_planned_not_refused():
+    """Reproduces `armtraj plan` refusing a valid 5-circle task as bad input (exit 2)."""
+    rng = np.random.default_rng(0)
+    planner = Planner(None, PlannerConfig(fallback_starts=1, time_budget_s=3.0))
+    oks = 0
+    for base in get_distribution("hera-reach").samples(11, 6):
+        d = base.to_dict()
+        circles = list(d["circles"])
+        while len(circles) < 5:  # drawn like hera-reach's circles, valid ones kept
+            rho, angle, r = rng.uniform(0.08, 0.3), rng.uniform(0, np.pi), rng.uniform(0.015, 0.04)
+            with contextlib.suppress(ValueError):
+                circle = [rho * np.cos(angle), rho * np.sin(angle), r]
+                Problem.from_dict({**d, "circles": [*circles, circle]})
+                circles.append(circle)
+        problem = Problem.from_dict({**d, "circles": circles})
+        traj = planner.plan(problem, "project")
+        if traj.status == "ok":
+            assert verify(problem, traj).feasible
+            oks += 1
+    assert oks >= 2

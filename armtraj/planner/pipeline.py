@@ -165,15 +165,14 @@ class Planner:
         from armtraj.models.network import circle_features, task_features
 
         torch = self.torch
-        C = self.model.net.cfg.max_circles
+        # The network pools over its circles with a mask (Deep Sets): any count fits once the
+        # slots are as many as the most circles of the batch. Beyond the trained count the
+        # prediction extrapolates; the check, the certificate and the fallback judge it.
+        C = max([self.model.net.cfg.max_circles] + [len(p.circles) for p in problems])
         n = self.param.n
         for p in problems:
             if p.arm.n != n:
                 raise ValueError(f"the model is for {n}-joint arms, the task has {p.arm.n}")
-            if len(p.circles) > C:
-                raise ValueError(
-                    f"the model takes at most {C} circles, the task has {len(p.circles)}"
-                )
         start = np.array([p.start for p in problems])
         goal = np.array([p.goal for p in problems])
         circles = np.zeros((len(problems), C, 3))
