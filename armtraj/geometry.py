@@ -27,6 +27,7 @@ class Body:
     name: str | None = None  #: "hera" for the preset
 
     def height(self, x: np.ndarray) -> np.ndarray:
+        """Profile height at x (any shape)."""
         return np.polyval(np.asarray(self.poly), x)
 
     def max_height(self) -> float:
@@ -76,6 +77,7 @@ class Body:
         return [r.real for r in roots if abs(r.imag) < 1e-12 and lo <= r.real <= hi]
 
     def to_json(self) -> str | dict:
+        """The problem file's body value ("hera" for the preset)."""
         if self.name == "hera":
             return "hera"
         return {"poly": list(self.poly), "x_range": list(self.x_range)}
@@ -86,6 +88,7 @@ _PROFILE_BINS = 512
 
 
 def hera_body() -> Body:
+    """The robot top of the paper's eq. 8 in the shoulder frame."""
     return Body(poly=HERA_PROFILE, x_range=HERA_X_RANGE, name="hera")
 
 

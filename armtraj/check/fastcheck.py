@@ -214,6 +214,8 @@ class FastChecker:
 
     # -- the check ----------------------------------------------------------------------
     def check(self, problem: Problem, traj: Trajectory) -> FastReport:
+        """Check one trajectory for ``problem``, with that problem's own limits, circles and
+        body."""
         arm, n = problem.arm, self.arm.n
         if _dynamics(arm) != _dynamics(self.arm):
             return _failed("not the checker's arm")

@@ -100,6 +100,7 @@ class VerifyReport:
     subdivisions: int = 0  #: sub-intervals the proof had to split to conclude
 
     def to_dict(self) -> dict:
+        """The report as a dict (written with `armtraj.io`: non-finite numbers as null)."""
         return asdict(self)
 
 

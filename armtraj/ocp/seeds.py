@@ -130,6 +130,7 @@ class JointGrid:
         ).tocsr()
 
     def nearest_free(self, q: np.ndarray) -> int | None:
+        """The free grid node nearest to q (None if there is none)."""
         free = np.flatnonzero(self.free)
         if not len(free):
             return None
@@ -137,6 +138,7 @@ class JointGrid:
         return int(free[np.argmin(d)])
 
     def shortest(self, src: int, dst: int) -> list[int] | None:
+        """Node indices of the shortest free path from src to dst (None: not connected)."""
         dist, pred = dijkstra(self._graph, indices=src, return_predecessors=True)
         if not np.isfinite(dist[dst]):
             return None

@@ -51,5 +51,6 @@ class Structure:
 
     @classmethod
     def of(cls, problem: Problem) -> Structure:
+        """The structure of a task (joint limits are bounds, not structure)."""
         arm = replace(problem.arm, joint_limits=None)  # joint limits are bounds, not structure
         return cls(arm, len(problem.circles), problem.body, problem.tool_speed_limit is not None)
