@@ -26,7 +26,7 @@ FOLDERS = {
 #: Libraries that may be imported inside a function: heavy and optional at run time, and the
 #: project modules that import them at module level.
 HEAVY = ("torch", "stable_baselines3", "ray", "matplotlib", "safetensors")
-HEAVY_PROJECT = ("armtraj.models", "armtraj.train", "armtraj.envs.baselines")
+HEAVY_PROJECT = ("armtraj.models", "armtraj.train")
 
 
 def _modules() -> dict[str, Path]:
