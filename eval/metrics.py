@@ -15,6 +15,15 @@ Definitions (also printed under the report's table):
 - ``t_f_median_s``: over verified-feasible pairs.
 - ``fallback_pct``: 100 * pairs that used the fallback / pairs that report one (None when the
   method has no fallback).
+
+Beside the table, the report's tail and answer-source sections (`worst_tasks`, `answer_source`,
+`source_counts`):
+- the tail of a method: its verified-feasible pairs with the largest gap, largest first (ties
+  by task name), at most ``TAIL_ROWS``; ``best_t_f`` is the best verified t_f of the task.
+- the answer source of a planner pair: the trajectory file's ``answered_by`` (one of
+  ``SOURCES``); files written before that key map ``fallback: true`` to fallback, method
+  ``certificate`` to certificate, a ``rescued`` key to rescue and anything else to candidate.
+  A file with neither key (a crash's failure) counts as ``none``.
 """
 
 from __future__ import annotations
@@ -40,6 +49,13 @@ SUMMARY_KEYS = (
     "fallback_pct",
     "crashes",
 )
+
+
+#: Tasks listed per method in the report's tail table.
+TAIL_ROWS = 10
+
+#: Who gave a planner answer, in table order (`armtraj.planner.result.ANSWERED_BY`).
+SOURCES = ("candidate", "rescue", "certificate", "fallback", "none")
 
 
 def _pct(values: np.ndarray, q: float) -> float | None:
@@ -97,3 +113,54 @@ def summarise(rows: Sequence[dict], methods: Sequence[str] = (), group: str = "m
             }
         )
     return table
+
+
+def worst_tasks(rows: Sequence[dict], method: str, k: int = TAIL_ROWS) -> list[dict]:
+    """The method's ``k`` verified-feasible pairs with the largest gap, largest first.
+
+    Each item: ``task``, ``n_circles``, ``t_f``, ``best_t_f`` (the best verified t_f of the
+    task over every method's rows), ``gap``. Rows need ``gap`` (`armtraj.eval.results.with_gaps`).
+    """
+    best: dict[str, float] = {}
+    for r in rows:
+        if r.get("feasible") and r.get("t_f") is not None:
+            best[r["task"]] = min(best.get(r["task"], np.inf), r["t_f"])
+    mine = [r for r in rows if r["method"] == method and r.get("gap") is not None]
+    mine.sort(key=lambda r: (-r["gap"], r["task"]))
+    return [
+        {
+            "task": r["task"],
+            "n_circles": r.get("n_circles"),
+            "t_f": r["t_f"],
+            "best_t_f": best.get(r["task"], r["t_f"] / (1.0 + r["gap"])),
+            "gap": r["gap"],
+        }
+        for r in mine[: max(k, 0)]
+    ]
+
+
+def answer_source(doc: dict) -> str | None:
+    """Who answered, from a trajectory file's JSON object; None if it is no planner answer."""
+    if not isinstance(doc, dict):
+        return None
+    if doc.get("answered_by") is not None:
+        return str(doc["answered_by"])
+    if "fallback" not in doc:
+        return None  # not written by the planner (another method, a crash's failure)
+    if doc["fallback"]:
+        return "fallback"
+    if doc.get("method") == "certificate":
+        return "certificate"
+    if "rescued" in doc:
+        return "rescue"
+    return "candidate"
+
+
+def source_counts(sources: Sequence[str | None]) -> dict[str, int]:
+    """Count per source, every one of ``SOURCES`` in order (None counts as ``none``), then any
+    unknown value in first-seen order."""
+    counts = dict.fromkeys(SOURCES, 0)
+    for s in sources:
+        key = "none" if s is None else s
+        counts[key] = counts.get(key, 0) + 1
+    return counts

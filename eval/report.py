@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -18,7 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from armtraj.eval.methods import BASELINE, REFERENCE
-from armtraj.eval.metrics import method_order, summarise
+from armtraj.eval.metrics import (
+    TAIL_ROWS,
+    answer_source,
+    method_order,
+    source_counts,
+    summarise,
+    worst_tasks,
+)
 from armtraj.eval.results import (
     EVAL_FILE,
     problem_path,
@@ -35,6 +43,8 @@ from armtraj.trajectory import Trajectory
 
 #: Tasks drawn with every method's path.
 PATH_FIGURES = 4
+#: Tail tasks drawn per method (the method's path beside the reference's).
+TAIL_FIGURES = 10
 #: Infeasible pairs listed by name.
 FAILURE_ROWS = 25
 
@@ -116,7 +126,7 @@ def summary_markdown(summary: Sequence[dict]) -> str:
 class Block:
     """One piece of the report, rendered to Markdown and to HTML alike."""
 
-    kind: str  #: "h1", "h2", "p", "table", "image", "code"
+    kind: str  #: "h1", "h2", "h3", "p", "table", "image", "code"
     text: str = ""  #: heading, paragraph, caption or code
     header: tuple[str, ...] = ()
     rows: tuple[tuple[str, ...], ...] = ()
@@ -135,6 +145,8 @@ def render_markdown(blocks: Sequence[Block]) -> str:
             parts.append(f"# {b.text}")
         elif b.kind == "h2":
             parts.append(f"## {b.text}")
+        elif b.kind == "h3":
+            parts.append(f"### {b.text}")
         elif b.kind == "p":
             parts.append(b.text)
         elif b.kind == "table":
@@ -150,7 +162,7 @@ _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1150px;
 margin:2em auto;padding:0 1em;color:#222;line-height:1.45}
 h1{border-bottom:2px solid #2f80ed;padding-bottom:.2em}h2{margin-top:1.8em;color:#1b4f9c}
-table{border-collapse:collapse;margin:.8em 0;font-size:.9em}
+h3{color:#1b4f9c}table{border-collapse:collapse;margin:.8em 0;font-size:.9em}
 th,td{border:1px solid #ccc;padding:.3em .6em}td.num{text-align:right}td.txt{text-align:left}
 th{background:#eef3fb}td:first-child,th:first-child{text-align:left}
 tr:nth-child(even) td{background:#fafafa}
@@ -182,7 +194,7 @@ def render_html(blocks: Sequence[Block], folder: Path) -> str:
     parts = []
     title = next((b.text for b in blocks if b.kind == "h1"), "armtraj evaluation")
     for b in blocks:
-        if b.kind in ("h1", "h2"):
+        if b.kind in ("h1", "h2", "h3"):
             parts.append(f"<{b.kind}>{html.escape(b.text)}</{b.kind}>")
         elif b.kind == "p":
             parts.append(f"<p>{_inline(b.text)}</p>")
@@ -417,6 +429,117 @@ def _paper_section(rows: Sequence[dict], methods: Sequence[str], state: dict) ->
     return blocks
 
 
+def _tail_section(
+    out: Path, rows: Sequence[dict], methods: Sequence[str], plots: Path
+) -> list[Block]:
+    """Per method but the reference: its worst gaps as a table, each task drawn beside the
+    reference's path (or, without the reference, the best path found for the task)."""
+    blocks = [
+        Block("h2", "The tail: the ten worst tasks per method"),
+        Block(
+            "p",
+            f"Per method, the (up to) {TAIL_ROWS} verified-feasible tasks with the largest gap "
+            "to the best verified t_f of the task, largest first; each is drawn beside the "
+            f"path of `{REFERENCE}` (or, where it did not run, of the method with the best t_f), "
+            "unless its gap is zero. Pairs not verified feasible have no gap: they are listed "
+            "further below.",
+        ),
+    ]
+    shown = 0
+    for m in methods:
+        if m == REFERENCE:
+            continue
+        tail = worst_tasks(rows, m)
+        if not tail:
+            continue
+        shown += 1
+        blocks.append(Block("h3", f"{m}: the worst gaps"))
+        table = [
+            [
+                t["task"],
+                str(t["n_circles"]),
+                fmt_s(t["t_f"]),
+                fmt_s(t["best_t_f"]),
+                fmt_gap(t["gap"]),
+            ]
+            for t in tail
+        ]
+        n_gapped = len(_gapped(rows, m))
+        blocks.append(
+            _table(
+                ["task", "circles", f"{m} t_f (s)", "best t_f (s)", "gap (%)"],
+                table,
+                f"{len(tail)} of the {n_gapped} verified-feasible tasks of `{m}`.",
+            )
+        )
+        for t in [t for t in tail if t["gap"] > 0][:TAIL_FIGURES]:  # at the best: not drawn
+            task = t["task"]
+            if REFERENCE in methods and trajectory_path(out, REFERENCE, task).exists():
+                other = REFERENCE
+            else:
+                best = [r for r in rows if r["task"] == task and r.get("gap") is not None]
+                other = min(best, key=lambda r: r["gap"])["method"]
+            drawn = [m] if other == m else [m, other]
+            p = plot_task_paths(out, task, drawn, plots / f"tail-{m}-{task}.png")
+            blocks.append(
+                Block(
+                    "image",
+                    f"Task {task}: {m} (gap {fmt_gap(t['gap'])} %) beside {other}.",
+                    path=str(p.relative_to(out)),
+                )
+            )
+    if not shown:
+        blocks.append(Block("p", "No method but the reference has a verified-feasible task."))
+    return blocks
+
+
+def read_sources(out: Path, rows: Sequence[dict], method: str) -> list[str | None] | None:
+    """Who answered each of the method's pairs, from its trajectory files (`answer_source`);
+    None when no file of the method is a planner answer (the method is not the planner)."""
+    sources = []
+    for r in rows:
+        if r["method"] != method:
+            continue
+        try:
+            doc = json.loads(trajectory_path(out, method, r["task"]).read_text())
+        except (OSError, ValueError):
+            doc = None
+        sources.append(answer_source(doc))
+    return sources if any(s is not None for s in sources) else None
+
+
+def _sources_section(out: Path, rows: Sequence[dict], methods: Sequence[str]) -> list[Block]:
+    """Per planner method: how often each candidate source gave the answer."""
+    tables = []
+    for m in methods:
+        sources = read_sources(out, rows, m)
+        if sources is None:
+            continue
+        counts = source_counts(sources)
+        n = len(sources)
+        cells = [[s, str(c), fmt_pct(100.0 * c / n)] for s, c in counts.items()]
+        tables.append(Block("h3", f"{m}: answered by"))
+        tables.append(
+            _table(
+                ["answered by", "tasks", "%"],
+                cells,
+                f"{n} tasks of `{m}` (the trajectory files' `answered_by`; `none`: no answer, "
+                "a crash included).",
+            )
+        )
+    if not tables:
+        return []
+    return [
+        Block("h2", "Which candidate source won how often"),
+        Block(
+            "p",
+            "The planner answers with its first candidate, the rescue candidate (planned from "
+            "a grid path), the infeasibility certificate or the exact fallback.",
+        ),
+        *tables,
+    ]
+
+
 def _runs_section(runs: Sequence[dict], methods: Sequence[str]) -> list[Block]:
     rows = []
     for m in methods:
@@ -553,6 +676,8 @@ def build_blocks(out: Path, rows: list[dict], state: dict, summary: list[dict]) 
         ]
         blocks.append(Block("h2", "Plots"))
         blocks += [Block("image", cap, path=str(p.relative_to(out))) for p, cap in figures]
+        blocks += _tail_section(out, main, main_methods, plots)
+        blocks += _sources_section(out, main, main_methods)
         blocks.append(Block("h2", "Tasks drawn with every method's tool path"))
         for task in pick_path_tasks(main):
             p = plot_task_paths(out, task, main_methods, plots / f"paths-{task}.png")

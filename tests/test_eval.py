@@ -310,3 +310,137 @@ def test_paper_table_puts_each_methods_result_beside_the_papers_row():
     assert "not feasible (failed)" in lines["case 3"] and "0.4000" not in lines["case 3"]
     assert lines["case 2"].count("–") == 2 and "0.3562" in lines["case 2"]
     assert "not run in this evaluation" not in md
+
+
+def _md_table(md: str, heading: str) -> list[list[str]]:
+    """The body cells of the first table after ``heading`` in report.md."""
+    after = md.split(heading + "\n", 1)[1].lstrip("\n")
+    lines = []
+    for line in after.splitlines():
+        if not line.startswith("|"):
+            break
+        lines.append([c.strip() for c in line.strip().strip("|").split("|")])
+    assert len(lines) >= 2 and set(lines[1]) == {"---"}, heading
+    return lines[2:]
+
+
+def test_report_shows_each_methods_tail_with_figures(evaluated):
+    out, _ = evaluated
+    rows = read_jsonl(out / "results.jsonl")
+    md = (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
+    title = "The tail: the ten worst tasks per method"
+    assert f"## {title}" in md and title in html
+    assert "### exact-multistart: the worst gaps" not in md  # the reference has no tail
+    shown = figures = 0
+    for m in METHODS.split(","):
+        if m == "exact-multistart":
+            continue
+        gapped = [r for r in rows if r["method"] == m and r["gap"] is not None]
+        heading = f"### {m}: the worst gaps"
+        if not gapped:
+            assert heading not in md
+            continue
+        shown += 1
+        expect = sorted(gapped, key=lambda r: (-r["gap"], r["task"]))[:10]
+        table = _md_table(md, heading)
+        assert 1 <= len(table) <= 10
+        assert [c[0] for c in table] == [r["task"] for r in expect]
+        gaps = [float(c[4]) for c in table]
+        assert gaps == sorted(gaps, reverse=True)
+        for cells, r in zip(table, expect, strict=True):
+            assert float(cells[4]) == pytest.approx(100 * r["gap"], abs=6e-4)
+            assert float(cells[2]) == pytest.approx(r["t_f"], abs=6e-5)
+            assert cells[1] == str(r["n_circles"])
+            figure = f"plots/tail-{m}-{r['task']}.png"
+            drawn = (out / figure).is_file() and f"]({figure})" in md
+            assert drawn == (r["gap"] > 0), figure  # a task at the best is not drawn
+            figures += drawn
+    assert shown >= 1  # exact and refine solve these tasks
+    assert figures >= 1  # refine is not at the best everywhere: its tail is drawn
+    assert len(list((out / "plots").glob("tail-*.png"))) == figures
+
+
+def test_report_counts_which_source_answered(evaluated):
+    out, _ = evaluated
+    rows = read_jsonl(out / "results.jsonl")
+    md = (out / "report.md").read_text()
+    assert "## Which candidate source won how often" in md
+    by_method = {s["method"]: s for s in json.loads((out / "summary.json").read_text())["methods"]}
+    for m in ("exact", "exact-multistart"):  # not the planner: no table
+        assert f"### {m}: answered by" not in md
+    for m in ("refine", "raw"):
+        table = _md_table(md, f"### {m}: answered by")
+        counts = {c[0]: int(c[1]) for c in table}
+        assert sum(counts.values()) == by_method[m]["tasks"] == len(TASK_INDICES)
+        expect: dict[str, int] = {}
+        for r in rows:
+            if r["method"] == m:
+                doc = json.loads((out / "trajectories" / m / f"{r['task']}.json").read_text())
+                expect[doc["answered_by"]] = expect.get(doc["answered_by"], 0) + 1
+        assert {k: v for k, v in counts.items() if v} == expect
+        for c in table:
+            assert float(c[2]) == pytest.approx(100 * int(c[1]) / len(TASK_INDICES), abs=0.05)
+
+
+def test_tail_and_answer_sources_from_synthetic_rows(tmp_path):
+    from armtraj.eval.metrics import SOURCES, answer_source, source_counts, worst_tasks
+    from armtraj.eval.report import _sources_section, render_markdown
+    from armtraj.eval.results import with_gaps
+    from armtraj.planner.result import ANSWERED_BY
+
+    rows = []
+    for i in range(13):
+        task = f"t{i:02d}"
+        rows.append({"task": task, "method": "ref", "feasible": True, "t_f": 1.0, "n_circles": 2})
+        # gaps 0.00 .. 0.12, two tasks tied at the largest, one infeasible with a huge t_f
+        t_f = 1.0 + 0.01 * min(i, 11)
+        rows.append({"task": task, "method": "m", "feasible": i != 5, "t_f": 9.0 if i == 5 else t_f,
+                     "n_circles": 2})  # fmt: skip
+    rows[1]["t_f"] = 0.5  # on t00 the method beats the reference: best is the method's
+    rows = with_gaps(rows)
+    tail = worst_tasks(rows, "m")
+    assert len(tail) == 10
+    assert [t["task"] for t in tail] == ["t11", "t12", "t10", "t09", "t08", "t07", "t06",
+                                         "t04", "t03", "t02"]  # fmt: skip
+    assert [t["gap"] for t in tail] == sorted((t["gap"] for t in tail), reverse=True)
+    assert tail[0]["gap"] == pytest.approx(0.11) and tail[0]["best_t_f"] == 1.0
+    assert worst_tasks(rows, "m", k=20)[-1]["task"] == "t00"  # gap 0, best t_f its own
+    assert worst_tasks(rows, "m", k=20)[-1]["best_t_f"] == 0.5
+    assert len(worst_tasks(rows, "m", k=20)) == 12  # the infeasible pair has no gap
+    assert worst_tasks(rows, "ref")[0]["gap"] == pytest.approx(1.0)  # 1.0 / 0.5 - 1 on t00
+    assert worst_tasks(rows, "nobody") == []
+
+    assert SOURCES == ANSWERED_BY
+    old = {"fallback": False, "method": "refined"}
+    assert answer_source({**old, "answered_by": "rescue"}) == "rescue"
+    assert answer_source(old) == "candidate"
+    assert answer_source({**old, "rescued": {"stages": {}}}) == "rescue"
+    assert answer_source({"fallback": False, "method": "certificate"}) == "certificate"
+    assert answer_source({"fallback": True, "method": "exact", "rescued": {}}) == "fallback"
+    assert answer_source({"method": "exact"}) is None and answer_source(None) is None
+    counts = source_counts(["candidate", None, "fallback", "candidate", "none"])
+    assert list(counts) == list(SOURCES)
+    assert counts == {"candidate": 2, "rescue": 0, "certificate": 0, "fallback": 1, "none": 2}
+
+    # The section from trajectory files: old and new planner files, a crash, a non-planner.
+    docs = {
+        "planner": [{"answered_by": "candidate"}, {"fallback": True}, {"fallback": False},
+                    {"status": "failed", "method": "planner"}, {"answered_by": "certificate"}],
+        "exact": [{"method": "exact"}] * 5,
+    }  # fmt: skip
+    result_rows = []
+    for m, files in docs.items():
+        (tmp_path / "trajectories" / m).mkdir(parents=True)
+        for i, doc in enumerate(files):
+            (tmp_path / "trajectories" / m / f"t{i}.json").write_text(json.dumps(doc))
+            result_rows.append({"task": f"t{i}", "method": m})
+    result_rows.append({"task": "t9", "method": "planner"})  # its file is missing: none
+    md = render_markdown(_sources_section(tmp_path, result_rows, ["exact", "planner"]))
+    assert "### exact: answered by" not in md
+    table = _md_table(md, "### planner: answered by")
+    assert [(c[0], c[1], c[2]) for c in table] == [
+        ("candidate", "2", "33.3"), ("rescue", "0", "0.0"), ("certificate", "1", "16.7"),
+        ("fallback", "1", "16.7"), ("none", "2", "33.3"),
+    ]  # fmt: skip
+    assert render_markdown(_sources_section(tmp_path, result_rows, ["exact"])).strip() == ""
