@@ -269,17 +269,19 @@ def body_edge_gaps(arm: Arm, q: np.ndarray, body: Body, margin: np.ndarray) -> n
     margin = np.broadcast_to(np.asarray(margin, float), a.shape[:-1])
     lo, hi = body.x_range
     level_lo, level_hi = (float(v) for v in body.height(np.array([lo, hi])))
-    left = _segment_level_gap(a, b, lo - margin, np.full_like(margin, lo), level_lo)
-    right = _segment_level_gap(a, b, np.full_like(margin, hi), hi + margin, level_hi)
+    left = segment_line_gap(a, b, lo - margin, np.full_like(margin, lo), (lo, level_lo, 0.0))
+    right = segment_line_gap(a, b, np.full_like(margin, hi), hi + margin, (hi, level_hi, 0.0))
     return np.minimum(left, right)
 
 
-def _segment_level_gap(
-    a: np.ndarray, b: np.ndarray, x0: np.ndarray, x1: np.ndarray, level: float
+def segment_line_gap(
+    a: np.ndarray, b: np.ndarray, x0: np.ndarray, x1: np.ndarray, line: tuple[float, float, float]
 ) -> np.ndarray:
-    """Min of y - level over the points of segments [a, b] with x in [x0, x1] (elementwise
-    over the leading axes); +inf where the segment has no such point. y is linear along a
-    segment, so the minimum is at an end of the admissible part."""
+    """Min of y - line(x) over the points of segments [a, b] with x in [x0, x1] (elementwise
+    over the leading axes), for the line through (xe, ye) of slope k, ``line = (xe, ye, k)``;
+    +inf where the segment has no such point. The difference is linear along a segment, so
+    the minimum is at an end of the admissible part."""
+    xe, ye, k = line
     ax, ay = a[..., 0], a[..., 1]
     dx, dy = b[..., 0] - ax, b[..., 1] - ay
     flat = np.abs(dx) < 1e-15
@@ -293,5 +295,8 @@ def _segment_level_gap(
         (ax < x0) | (ax > x1),
         (np.maximum(s_a, s_b) < 0.0) | (np.minimum(s_a, s_b) > 1.0) | (x1 < x0),
     )
-    low = np.minimum(ay + s0 * dy, ay + s1 * dy) - level
-    return np.where(empty, np.inf, low)
+
+    def gap(s):
+        return ay + s * dy - ye - k * (ax + s * dx - xe)
+
+    return np.where(empty, np.inf, np.minimum(gap(s0), gap(s1)))

@@ -57,7 +57,7 @@ from armtraj.arm import MOUNT_RADIUS, Arm, joint_positions_np
 from armtraj.check.tolerances import GOAL_Q_TOL, GOAL_QD_TOL, SPEED_RTOL, TORQUE_RTOL
 from armtraj.check.verifier import VerifyConfig
 from armtraj.codegen import BufferedFunction, compiled
-from armtraj.geometry import Body, body_gaps, segment_point_distance
+from armtraj.geometry import Body, body_gaps, segment_line_gap, segment_point_distance
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
 
@@ -462,29 +462,6 @@ def _edge_gaps(prof: _Profile, a, b, margin) -> np.ndarray:
     ``margin`` (per link) beyond either end of the x range; +inf where it has none."""
     (lo, y_lo, s_lo), (hi, y_hi, s_hi) = prof.ends
     return np.minimum(
-        _segment_line_gap(a, b, lo - margin, np.full_like(margin, lo), (lo, y_lo, s_lo)),
-        _segment_line_gap(a, b, np.full_like(margin, hi), hi + margin, (hi, y_hi, s_hi)),
+        segment_line_gap(a, b, lo - margin, np.full_like(margin, lo), (lo, y_lo, s_lo)),
+        segment_line_gap(a, b, np.full_like(margin, hi), hi + margin, (hi, y_hi, s_hi)),
     )
-
-
-def _segment_line_gap(a, b, x0, x1, line) -> np.ndarray:
-    """Min of y - line(x) over the points of segments [a, b] with x in [x0, x1], for the
-    line through (xe, ye) of slope k; +inf where the segment has none. The difference is
-    linear along a segment, so the minimum is at an end of the part that lies there."""
-    xe, ye, k = line
-    ax, ay = a[..., 0], a[..., 1]
-    dx, dy = b[..., 0] - ax, b[..., 1] - ay
-    flat = np.abs(dx) < 1e-15
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_a = (x0 - ax) / dx
-        s_b = (x1 - ax) / dx
-    s0 = np.where(flat, 0.0, np.clip(np.minimum(s_a, s_b), 0.0, 1.0))
-    s1 = np.where(flat, 1.0, np.clip(np.maximum(s_a, s_b), 0.0, 1.0))
-    empty = np.where(
-        flat, (ax < x0) | (ax > x1), (np.maximum(s_a, s_b) < 0.0) | (np.minimum(s_a, s_b) > 1.0)
-    )
-
-    def gap(s):
-        return ay + s * dy - ye - k * (ax + s * dx - xe)
-
-    return np.where(empty, np.inf, np.minimum(gap(s0), gap(s1)))
