@@ -121,16 +121,7 @@ def _integrate(problem: Problem, traj: Trajectory, cfg: VerifyConfig, dense: boo
         t0, t1 = traj.t[k], traj.t[k + 1]
         grid = np.linspace(t0, t1, cfg.points_per_interval)
         tau = traj.tau[k]
-        sol = solve_ivp(
-            lambda _t, s, tau=tau: np.asarray(model.ode(s, tau)).ravel(),
-            (t0, t1),
-            x,
-            method="DOP853",
-            t_eval=grid,
-            rtol=cfg.rtol,
-            atol=cfg.atol,
-            dense_output=dense,
-        )
+        sol = _interval_ivp(model, x, tau, t0, t1, cfg, t_eval=grid, dense_output=dense)
         if not sol.success or sol.y.shape[1] != len(grid):
             raise FloatingPointError(f"integration failed in interval {k}: {sol.message}")
         times.append(grid)
@@ -146,6 +137,35 @@ def _integrate(problem: Problem, traj: Trajectory, cfg: VerifyConfig, dense: boo
                 f"speed ran away in interval {k} (over {cfg.runaway_ratio:g}x the limit)"
             )
     return np.array(times), np.array(states), sols
+
+
+def _interval_ivp(model, x, tau, t0: float, t1: float, cfg: VerifyConfig, **options):
+    """solve_ivp over one interval under constant ``tau``, with the verifier's integrator."""
+    return solve_ivp(
+        lambda _t, s: np.asarray(model.ode(s, tau)).ravel(),
+        (t0, t1),
+        x,
+        method="DOP853",
+        rtol=cfg.rtol,
+        atol=cfg.atol,
+        **options,
+    )
+
+
+def flow(
+    problem: Problem,
+    x: np.ndarray,
+    tau: np.ndarray,
+    t0: float,
+    t1: float,
+    cfg: VerifyConfig | None = None,
+) -> np.ndarray:
+    """The state at ``t1`` from ``x`` at ``t0`` under constant ``tau``, integrated exactly as
+    the verifier integrates it (FloatingPointError if the integration fails or diverges)."""
+    sol = _interval_ivp(problem.arm.model, x, tau, t0, t1, cfg or VerifyConfig())
+    if not sol.success or not np.all(np.isfinite(sol.y[:, -1])):
+        raise FloatingPointError(sol.message)
+    return sol.y[:, -1]
 
 
 def verify(problem: Problem, traj: Trajectory, cfg: VerifyConfig | None = None) -> VerifyReport:

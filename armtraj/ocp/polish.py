@@ -23,9 +23,9 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from armtraj.arm import Arm
+from armtraj.check.verifier import flow
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
 
@@ -35,8 +35,6 @@ MAX_NEWTON = 8
 DEFECT_TOL = 1e-10
 #: RK4 steps per interval for the Jacobians.
 JACOBIAN_STEPS = 4
-#: The verifier's integrator settings (DESIGN.md: rtol 1e-9 or tighter).
-RTOL = ATOL = 1e-10
 
 
 @lru_cache(maxsize=16)
@@ -46,33 +44,12 @@ def _step_jacobians(arm: Arm) -> ca.Function:
     x = ca.SX.sym("x", 2 * n)
     u = ca.SX.sym("u", n)
     h = ca.SX.sym("h")
-    ode = arm.model.ode
     tau = u * ca.DM(arm.torque_limit)
     dt = h / JACOBIAN_STEPS
     y = x
     for _ in range(JACOBIAN_STEPS):
-        k1 = ode(y, tau)
-        k2 = ode(y + dt / 2 * k1, tau)
-        k3 = ode(y + dt / 2 * k2, tau)
-        k4 = ode(y + dt * k3, tau)
-        y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        y = arm.model.rk4_step(y, tau, dt)
     return ca.Function("polish_jac", [x, u, h], [ca.jacobian(y, x), ca.jacobian(y, u)])
-
-
-def _flow(problem: Problem, x: np.ndarray, tau: np.ndarray, t0: float, t1: float) -> np.ndarray:
-    """The state after [t0, t1] under constant torque, as the verifier integrates it."""
-    model = problem.arm.model
-    sol = solve_ivp(
-        lambda _t, s: np.asarray(model.ode(s, tau)).ravel(),
-        (t0, t1),
-        x,
-        method="DOP853",
-        rtol=RTOL,
-        atol=ATOL,
-    )
-    if not sol.success or not np.all(np.isfinite(sol.y[:, -1])):
-        raise FloatingPointError(sol.message)
-    return sol.y[:, -1]
 
 
 def polish(problem: Problem, traj: Trajectory) -> Trajectory | None:
@@ -97,7 +74,7 @@ def polish(problem: Problem, traj: Trajectory) -> Trajectory | None:
     nx = 2 * n
     for iteration in range(MAX_NEWTON + 1):
         try:
-            ends = np.stack([_flow(problem, x[k], u[k] * limit, t[k], t[k + 1]) for k in range(N)])
+            ends = np.stack([flow(problem, x[k], u[k] * limit, t[k], t[k + 1]) for k in range(N)])
         except FloatingPointError:
             return None
         defect = ends - x[1:]  # (N, 2n)
