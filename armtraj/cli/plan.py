@@ -88,9 +88,11 @@ def _demo(args: argparse.Namespace) -> int:
     dist = get_distribution("hera-reach")
     tasks = [(f"case{k}", load_case(k)) for k in sorted(PAPER_CASES)]
     tasks += [(f"reach{i}", dist.sample(args.seed, i)) for i in range(args.tasks)]
-    # Warm-up, outside the timings: each problem structure's solvers are built once.
-    for problem in {Structure.of(p): p for _, p in tasks}.values():
+    # Warm-up, outside the timings: every solver is built once. The planner's refine drops
+    # circles far from its path, so its structures follow the task, not the task's structure.
+    for _, problem in tasks:
         planner.plan(problem)
+    for problem in {Structure.of(p): p for _, p in tasks}.values():
         solve(problem)
     rows = []
     for name, problem in tasks:
