@@ -2,6 +2,7 @@
 
 Never a pickled module: the JSON holds the network config, the parameterisation, the OCP grid
 it was trained for and the armtraj/torch versions; loading rebuilds the module from them.
+The network config includes ``heads`` (K); a model.json without it is a single-head model.
 """
 
 from __future__ import annotations
@@ -64,7 +65,12 @@ def load_model(directory: str | Path) -> LoadedModel:
     meta = read_json(meta_path, "model")
     if meta.get("format") != FORMAT:
         raise InputError(f"model {directory}: format {meta.get('format')!r}, expected {FORMAT!r}")
-    net = TrajectoryNet(NetConfig(**meta["net"]))
+    # Checkpoints written before multi-head networks have no "heads": they are K = 1.
+    net_cfg = {"heads": 1, **meta["net"]}
+    try:
+        net = TrajectoryNet(NetConfig(**net_cfg))
+    except (TypeError, ValueError) as err:
+        raise InputError(f"model {directory}: bad network config {meta['net']!r}: {err}") from None
     net.load_state_dict(load_file(weights_path))
     net.eval()
     return LoadedModel(net, Parameterisation(**meta["parameterisation"]), meta)

@@ -4,6 +4,12 @@ The circles are a set (any count up to ``max_circles``, order-independent): each
 a shared MLP and pooled by masked sum and max (Deep Sets), then joined with the start/goal
 features in an MLP trunk. Inputs and outputs are normalised with statistics stored in the
 checkpoint, so the model is used on raw task numbers.
+
+With ``heads = K > 1`` the trunk's last layer gives K predictions and K scores (logits): one
+task can have several locally optimal trajectories (round an obstacle either way), and one
+head per mode avoids predicting their average, which lies on neither side. ``predict`` returns
+the top-scored head, ``predict_heads`` all of them. With K = 1 the layer is exactly the
+single-output one (no score), so checkpoints without ``heads`` load unchanged.
 """
 
 from __future__ import annotations
@@ -27,10 +33,12 @@ class NetConfig:
     width: int = 256  #: trunk width
     depth: int = 3  #: trunk hidden layers
     circle_width: int = 64  #: circle embedding width
+    heads: int = 1  #: K output heads (hypotheses), each with a score when K > 1
 
     def __post_init__(self) -> None:
-        if min(self.n_joints, self.out_size, self.width, self.depth, self.circle_width) < 1:
-            raise ValueError("NetConfig: all sizes must be positive")
+        sizes = (self.n_joints, self.out_size, self.width, self.depth, self.circle_width)
+        if min(*sizes, self.heads) < 1:
+            raise ValueError("NetConfig: all sizes and heads must be positive")
 
     def to_dict(self) -> dict:
         """The shape as a mapping (a checkpoint's ``net``)."""
@@ -68,9 +76,9 @@ class TrajectoryNet(nn.Module):
         self.cfg = cfg
         task_in = 4 * cfg.n_joints
         self.circle_net = _mlp([CIRCLE_FEATURES, cfg.circle_width, cfg.circle_width])
-        self.trunk = _mlp(
-            [task_in + 2 * cfg.circle_width + 1] + [cfg.width] * cfg.depth + [cfg.out_size]
-        )
+        # K = 1 keeps the single-output layer (no score), the layout of older checkpoints.
+        out = cfg.out_size if cfg.heads == 1 else cfg.heads * (cfg.out_size + 1)
+        self.trunk = _mlp([task_in + 2 * cfg.circle_width + 1] + [cfg.width] * cfg.depth + [out])
         for name, size in (("task", task_in), ("circle", CIRCLE_FEATURES), ("out", cfg.out_size)):
             self.register_buffer(f"{name}_mean", torch.zeros(size))
             self.register_buffer(f"{name}_std", torch.ones(size))
@@ -80,10 +88,13 @@ class TrajectoryNet(nn.Module):
         for key, value in stats.items():
             getattr(self, key).copy_(torch.as_tensor(value, dtype=torch.float32))
 
-    def forward(
+    def forward_heads(
         self, task: torch.Tensor, circles: torch.Tensor, mask: torch.Tensor
-    ) -> torch.Tensor:
-        """Normalised prediction (B, out_size) from raw features; see ``predict`` for raw output."""
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised predictions (B, K, out_size) and score logits (B, K) from raw features.
+
+        With K = 1 the logits are zeros (a single head is always chosen).
+        """
         t = (task - self.task_mean) / self.task_std
         c = (circles - self.circle_mean) / self.circle_std
         m = mask.to(t.dtype).unsqueeze(-1)
@@ -92,10 +103,37 @@ class TrajectoryNet(nn.Module):
         pooled_max = torch.where(m > 0, e, torch.full_like(e, -1e4)).amax(1)
         pooled_max = torch.where(m.sum(1) > 0, pooled_max, torch.zeros_like(pooled_max))
         count = m.sum(1) / self.cfg.max_circles
-        return self.trunk(torch.cat([t, pooled_sum, pooled_max, count], dim=-1))
+        h = self.trunk(torch.cat([t, pooled_sum, pooled_max, count], dim=-1))
+        K, D = self.cfg.heads, self.cfg.out_size
+        if K == 1:
+            return h.unsqueeze(1), h.new_zeros(len(h), 1)
+        return h[:, : K * D].reshape(len(h), K, D), h[:, K * D :]
+
+    def forward(
+        self, task: torch.Tensor, circles: torch.Tensor, mask: torch.Tensor
+    ) -> torch.Tensor:
+        """Normalised prediction (B, out_size) of the top-scored head; see ``predict``."""
+        y, logits = self.forward_heads(task, circles, mask)
+        return top_head(y, logits)
 
     def predict(
         self, task: torch.Tensor, circles: torch.Tensor, mask: torch.Tensor
     ) -> torch.Tensor:
-        """Prediction in the parameterisation's own units."""
+        """Prediction (B, out_size) of the top-scored head in the parameterisation's units."""
         return self.forward(task, circles, mask) * self.out_std + self.out_mean
+
+    def predict_heads(
+        self, task: torch.Tensor, circles: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every head's prediction (B, K, out_size) in the parameterisation's units, and the
+        scores as log-probabilities (B, K) (log-softmax of the logits; zeros for K = 1)."""
+        y, logits = self.forward_heads(task, circles, mask)
+        return y * self.out_std + self.out_mean, torch.log_softmax(logits, dim=-1)
+
+
+def top_head(y: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    """The top-scored head's row (B, D) of per-head outputs (B, K, D) with logits (B, K)."""
+    if y.shape[1] == 1:
+        return y[:, 0]
+    k = logits.argmax(-1)
+    return y[torch.arange(len(y)), k]

@@ -3,6 +3,11 @@
 Seeded and resumable: each epoch writes the checkpoint (safetensors + JSON), the optimiser
 and scheduler state and a metrics line; rerunning the same command continues from there and
 gives the same weights as an uninterrupted run.
+
+With ``heads = K > 1`` the network predicts K trajectories and a score for each, trained
+against every distinct local optimum (mode) of a task with a winner-takes-all loss
+(`multi_head_loss`): each mode pulls only its nearest head, so heads specialise on modes
+instead of averaging them. With K = 1 the loss is the plain weighted MSE against the best mode.
 """
 
 from __future__ import annotations
@@ -22,7 +27,13 @@ from armtraj.datagen.dataset import load_arrays
 from armtraj.datagen.store import read_meta
 from armtraj.io import append_jsonl, dumps, read_json, read_jsonl, write_json
 from armtraj.models.checkpoint import save_model
-from armtraj.models.network import NetConfig, TrajectoryNet, circle_features, task_features
+from armtraj.models.network import (
+    NetConfig,
+    TrajectoryNet,
+    circle_features,
+    task_features,
+    top_head,
+)
 from armtraj.models.parameterisation import Parameterisation
 from armtraj.ocp.structure import OCPConfig
 from armtraj.plotting import pyplot
@@ -49,12 +60,17 @@ class TrainConfig:
     max_train: int = 0  #: use at most this many training records (0: all)
     seed: int = 0
     threads: int = 1  #: torch CPU threads
+    heads: int = 1  #: K output heads (hypotheses); K > 1 trains winner-takes-all over modes
+    wta_relax: float = 0.05  #: K > 1: weight of the mean over all heads, so no head dies
+    score_weight: float = 0.1  #: K > 1: weight of the score cross-entropy (head nearest mode 0)
 
     def __post_init__(self) -> None:
         if self.param not in ("knots", "spline"):
             raise ValueError(f"param: 'knots' or 'spline', got {self.param!r}")
         if min(self.epochs, self.batch_size, self.patience, self.threads) < 1 or self.lr <= 0:
             raise ValueError("epochs, batch_size, patience, threads and lr must be positive")
+        if self.heads < 1 or self.wta_relax < 0 or self.score_weight < 0:
+            raise ValueError("heads must be >= 1, wta_relax and score_weight >= 0")
 
     @classmethod
     def from_overrides(cls, base: dict[str, Any], overrides: list[str]) -> TrainConfig:
@@ -93,6 +109,83 @@ def prepare(arrays: dict[str, np.ndarray], param: Parameterisation, vmax, tau_ma
     return task, circles, mask, y
 
 
+MODE_KEYS = ("n_modes", "mode_t_f", "mode_t", "mode_q", "mode_qd", "mode_tau")
+
+
+def mode_arrays(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The per-record modes (local optima, best first) of dataset arrays.
+
+    Uses the dataset's ``n_modes``, ``mode_t_f``, ``mode_q``, ... when it has them; otherwise
+    one mode per record, the main solution.
+    """
+    if all(k in arrays for k in MODE_KEYS):
+        return {k: arrays[k] for k in MODE_KEYS}
+    return {
+        "n_modes": np.ones(len(arrays["t_f"]), np.int64),
+        "mode_t_f": np.asarray(arrays["t_f"], float)[:, None],
+        **{f"mode_{k}": np.asarray(arrays[k])[:, None] for k in ("t", "q", "qd", "tau")},
+    }
+
+
+def mode_targets(
+    arrays: dict[str, np.ndarray], y: np.ndarray, param: Parameterisation, vmax, tau_max
+) -> tuple[np.ndarray, np.ndarray]:
+    """Encoded modes (R, M, D) and which are real (R, M); padded modes are zeros, masked out.
+
+    Mode 0 is the main solution's encoding ``y`` itself (the dataset's mode 0 equals it), so a
+    single-head model sees exactly the targets it always had.
+    """
+    modes = mode_arrays(arrays)
+    R, M = modes["mode_t_f"].shape
+    valid = (np.arange(M)[None, :] < modes["n_modes"][:, None]) & np.isfinite(modes["mode_t_f"])
+    valid[:, 0] = True
+    out = np.zeros((R, M, y.shape[1]))
+    out[:, 0] = y
+    for m in range(1, M):
+        rows = np.flatnonzero(valid[:, m])
+        if len(rows):  # encode real modes only: NaN pads would poison the spline fit
+            out[rows, m] = param.encode(
+                arrays["start"][rows],
+                arrays["goal"][rows],
+                modes["mode_t_f"][rows, m],
+                modes["mode_q"][rows, m],
+                modes["mode_qd"][rows, m],
+                modes["mode_tau"][rows, m],
+                vmax,
+                tau_max,
+            )
+    return out, valid
+
+
+def head_errors(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Weighted MSE (B, K, M) of every head (B, K, D) against every mode (B, M, D)."""
+    return (((pred[:, :, None] - target[:, None]) ** 2) * weights).mean(-1)
+
+
+def multi_head_loss(
+    pred: torch.Tensor,
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    valid: torch.Tensor,
+    weights: torch.Tensor,
+    relax: float,
+    score_weight: float,
+) -> torch.Tensor:
+    """Winner-takes-all (multiple-choice) loss in normalised output space.
+
+    For each record and each real mode m: min over heads of the weighted MSE, plus ``relax``
+    times its mean over heads (keeps losing heads trained, so none dies); averaged over the
+    record's modes, then over records. Plus ``score_weight`` times the cross-entropy of the
+    logits against the head nearest to mode 0 (the best mode), so the top score picks it.
+    """
+    err = head_errors(pred, target, weights)  # (B, K, M)
+    per_mode = err.min(1).values + relax * err.mean(1)
+    v = valid.to(err.dtype)
+    wta = ((per_mode * v).sum(1) / v.sum(1)).mean()
+    best_head = err[:, :, 0].detach().argmin(1)
+    return wta + score_weight * torch.nn.functional.cross_entropy(logits, best_head)
+
+
 def normalisation(task, circles, mask, y) -> dict[str, np.ndarray]:
     """Means and standard deviations of inputs and targets (real circles only)."""
     c = circles[mask] if mask.any() else circles.reshape(-1, circles.shape[-1])
@@ -122,7 +215,8 @@ def train(
     run = Path(run)
     run.mkdir(parents=True, exist_ok=True)
     config_path = run / "config.json"
-    if config_path.exists() and read_json(config_path, "run config") != asdict(cfg):
+    defaults = asdict(TrainConfig())  # runs written before a field existed had its default
+    if config_path.exists() and {**defaults, **read_json(config_path, "run config")} != asdict(cfg):
         raise ValueError(f"{run}: holds a run with a different config; use another --out")
     write_json(config_path, asdict(cfg))
     if command:
@@ -148,12 +242,20 @@ def train(
         )
     tr = prepare(train_arrays, param, vmax, tau_max)
     va = prepare(val_arrays, param, vmax, tau_max)
-    stats = normalisation(*tr)
+    stats = normalisation(*tr)  # of the main solutions: unchanged by modes, identical for K = 1
     max_circles = tr[1].shape[1]
     net = TrajectoryNet(
-        NetConfig(arm.n, max_circles, param.size, cfg.width, cfg.depth, cfg.circle_width)
+        NetConfig(arm.n, max_circles, param.size, cfg.width, cfg.depth, cfg.circle_width, cfg.heads)
     )
     net.set_normalisation(stats)
+
+    def modes(arrays, parts):
+        ym, valid = mode_targets(arrays, parts[3], param, vmax, tau_max)
+        ym = (ym - stats["out_mean"]) / stats["out_std"]
+        return torch.as_tensor(ym, dtype=torch.float32), torch.as_tensor(valid)
+
+    Ytr, Vtr = modes(train_arrays, tr)
+    Yva, Vva = modes(val_arrays, va)
 
     def tensors(parts):
         task, circles, mask, y = parts
@@ -168,6 +270,14 @@ def train(
 
     def loss_fn(pred, target):
         return (((pred - target) ** 2) * weights).mean()
+
+    def batch_loss(idx):
+        if cfg.heads == 1:  # today's loss against the best mode, unchanged
+            return loss_fn(net(Xtr[0][idx], Xtr[1][idx], Xtr[2][idx]), Xtr[3][idx])
+        pred, logits = net.forward_heads(Xtr[0][idx], Xtr[1][idx], Xtr[2][idx])
+        return multi_head_loss(
+            pred, logits, Ytr[idx], Vtr[idx], weights, cfg.wta_relax, cfg.score_weight
+        )
 
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr / 50)
@@ -209,19 +319,26 @@ def train(
         total = 0.0
         for i in range(0, n_train, cfg.batch_size):
             idx = perm[i : i + cfg.batch_size]
-            pred = net(Xtr[0][idx], Xtr[1][idx], Xtr[2][idx])
-            loss = loss_fn(pred, Xtr[3][idx])
+            loss = batch_loss(idx)
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
         sched.step()
         net.eval()
         with torch.no_grad():
-            pv = net(Xva[0], Xva[1], Xva[2])
-            val = float(loss_fn(pv, Xva[3]))
-            log_tf = pv[:, 0] * stats["out_std"][0] + stats["out_mean"][0]
-            tf_err = (torch.exp(log_tf) / torch.as_tensor(va[3][:, 0]).exp() - 1).abs()
+            heads_va, logits_va = net.forward_heads(Xva[0], Xva[1], Xva[2])
+            pv = top_head(heads_va, logits_va)
+            if cfg.heads == 1:
+                val = float(loss_fn(pv, Xva[3]))
+            else:  # the training objective, so early stopping follows it
+                val = float(
+                    multi_head_loss(
+                        heads_va, logits_va, Yva, Vva, weights, cfg.wta_relax, cfg.score_weight
+                    )
+                )
+            tf_err = _tf_rel_err(pv[:, 0], torch.as_tensor(va[3][:, 0]), stats)
+            extra = _head_metrics(heads_va, logits_va, Yva, Vva, weights, loss_fn, stats)
         elapsed += time.perf_counter() - began
         improved = val < best
         best, stale = (val, 0) if improved else (best, stale + 1)
@@ -230,6 +347,7 @@ def train(
             "train_loss": total / n_train,
             "val_loss": val,
             "val_tf_rel_err_median": float(tf_err.median()),
+            **extra,
             "lr": sched.get_last_lr()[0],
             "best_val_loss": best,
             "train_time_s": round(elapsed, 2),
@@ -245,6 +363,7 @@ def train(
                 epoch=epoch + 1,
                 val_loss=val,
                 val_tf_rel_err_median=last["val_tf_rel_err_median"],
+                **{k: v for k, v in extra.items() if k.startswith("val_oracle")},
                 n_train=n_train,
                 n_val=len(Xva[0]),
             )
@@ -269,6 +388,53 @@ def train(
             break
     plot_losses(metrics_path, run / "loss.png")
     return last
+
+
+def _tf_rel_err(pred: torch.Tensor, target_log_tf: torch.Tensor, stats) -> torch.Tensor:
+    """|t_f / t_f* - 1| from the normalised prediction and the target's raw log t_f."""
+    log_tf = pred * stats["out_std"][0] + stats["out_mean"][0]
+    return (torch.exp(log_tf) / target_log_tf.exp() - 1).abs()
+
+
+def _raw_log_tf(target: torch.Tensor, stats) -> torch.Tensor:
+    """Raw log t_f of normalised targets."""
+    return target * stats["out_std"][0] + stats["out_mean"][0]
+
+
+def _head_metrics(heads, logits, target, valid, weights, loss_fn, stats) -> dict[str, float]:
+    """Validation metrics beyond the top-scored head's (all in normalised output space).
+
+    K > 1: ``val_top_loss`` (weighted MSE of the top-scored head against mode 0), and the
+    oracle's (the best head per record against mode 0): ``val_oracle_loss``,
+    ``val_oracle_tf_rel_err_median``. When records have several modes (any K):
+    ``val_modes_covered``, the mean over those records of the fraction of their modes that
+    some head is nearer to than to any other mode of the record, and
+    ``val_mode_tf_rel_err_median``, the median over those records of the mean over their modes
+    of the best head's relative t_f error.
+    """
+    out: dict[str, float] = {}
+    K = heads.shape[1]
+    if K > 1:
+        out["val_top_loss"] = float(loss_fn(top_head(heads, logits), target[:, 0]))
+        err0 = head_errors(heads, target[:, :1], weights)[:, :, 0]  # (B, K)
+        best = err0.argmin(1)
+        rows = torch.arange(len(heads))
+        out["val_oracle_loss"] = float(err0[rows, best].mean())
+        oracle_tf = _tf_rel_err(heads[rows, best, 0], _raw_log_tf(target[:, 0, 0], stats), stats)
+        out["val_oracle_tf_rel_err_median"] = float(oracle_tf.median())
+    multi = valid.sum(1) > 1
+    if multi.any():
+        h, t, v = heads[multi], target[multi], valid[multi]
+        err = head_errors(h, t, weights).masked_fill(~v[:, None], torch.inf)  # (B, K, M)
+        nearest = err.argmin(2)  # each head's nearest real mode
+        won = torch.zeros_like(v)
+        won.scatter_(1, nearest, torch.ones_like(nearest, dtype=torch.bool))
+        out["val_modes_covered"] = float(((won & v).sum(1) / v.sum(1)).mean())
+        tf = _tf_rel_err(h[:, :, None, 0], _raw_log_tf(t[:, None, :, 0], stats), stats)
+        tf = tf.amin(1)  # (B, M): the best head per mode
+        tf = (tf * v).sum(1) / v.sum(1)
+        out["val_mode_tf_rel_err_median"] = float(tf.median())
+    return out
 
 
 def _last_metrics(path: Path) -> dict:

@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="dataset folder (armtraj datagen output)")
     p.add_argument("--out", required=True, help="run folder (resumed if it exists)")
     p.add_argument("--config", help="YAML or JSON file with TrainConfig fields")
-    p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. epochs=50")
+    p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. epochs=50 heads=4")
     p.set_defaults(handler=_train)
 
 
