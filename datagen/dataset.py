@@ -24,15 +24,17 @@ from typing import Any
 import numpy as np
 
 from armtraj.datagen import store
-from armtraj.datagen.records import STATUS_CODES, JobConfig
-from armtraj.problem import Problem
+from armtraj.datagen.records import MODE_ARRAYS, STATUS_CODES, JobConfig
+from armtraj.ocp.homotopy import signature
+from armtraj.problem import Problem, parse_arm
 from armtraj.trajectory import SCHEMA as TRAJECTORY_SCHEMA
 from armtraj.trajectory import Trajectory
 
 #: Split names (`split_of`).
 SPLITS = ("train", "val", "test")
-#: Fields of every item and of ``load_arrays``; circles are NaN-padded to the distribution's
-#: maximum count, ``circle_mask`` marks the real ones.
+#: Fields of ``load_arrays`` (and, but for the mode arrays, of every `TrajectoryDataset`
+#: item); circles are NaN-padded to the distribution's maximum count, ``circle_mask`` marks
+#: the real ones.
 FIELDS = (
     "index",
     "start",
@@ -46,8 +48,10 @@ FIELDS = (
     "tau",
     "status",
     "feasible",
+    *MODE_ARRAYS,
 )
-#: The stored arrays the fields come from (``n_circles`` gives ``circle_mask``).
+#: The stored arrays the fields come from (``n_circles`` gives ``circle_mask``; the mode
+#: arrays, ``MODE_ARRAYS``, are read apart: an armtraj.dataset/1 shard has none).
 STORED = (
     "index",
     "start",
@@ -135,24 +139,32 @@ def load_arrays(
     """Stacked numpy arrays (``FIELDS``) of one split, read shard by shard.
 
     Memory is that of the result only. With ``solved_only`` (default) only records with
-    status ``ok`` that the verifier passed are returned.
+    status ``ok`` that the verifier passed are returned. The modes, padded to M = ``starts``:
+    ``n_modes`` (R,), ``mode_t_f`` (R, M) NaN-padded, ``mode_t`` (R, M, N+1), ``mode_q`` and
+    ``mode_qd`` (R, M, N+1, n), ``mode_tau`` (R, M, N, n), ``mode_signature`` (R, M, C_max*n)
+    int8 0-padded; mode 0 is the record's own solution. An armtraj.dataset/1 dataset reads
+    with that solution as its only mode (``n_modes`` 1 when solved and verified, else 0) and
+    its signature computed from it.
     """
     root = Path(root)
     selection = DatasetIndex(root, split, solved_only=solved_only, splits=splits)
     job = selection.job
+    with_modes = store.read_meta(root)["schema"] != "armtraj.dataset/1"
     cols: dict[str, list[np.ndarray]] = {name: [] for name in FIELDS}
     by_shard: dict[int, list[int]] = {}
     for shard, row in selection.rows:
         by_shard.setdefault(shard, []).append(row)
     for shard, rows in by_shard.items():
-        arrays = store.read_shard(root, shard, STORED)
+        arrays = store.read_shard(root, shard, STORED + (MODE_ARRAYS if with_modes else ()))
+        if not with_modes:
+            arrays.update(_modes_of_v1(job, arrays))
         idx = np.asarray(rows)
         k = arrays["n_circles"][idx]
         cols["circle_mask"].append(np.arange(arrays["circles"].shape[1])[None, :] < k[:, None])
-        for name in STORED:
-            if name != "n_circles":
+        for name in FIELDS:
+            if name != "circle_mask":
                 cols[name].append(arrays[name][idx])
-    n, c, big_n = job.n_joints, job.max_circles, job.intervals
+    n, c, big_n, m = job.n_joints, job.max_circles, job.intervals, job.starts
     empty = {
         "index": np.zeros(0, np.int64),
         "start": np.zeros((0, n)),
@@ -166,8 +178,38 @@ def load_arrays(
         "tau": np.zeros((0, big_n, n)),
         "status": np.zeros(0, np.int8),
         "feasible": np.zeros(0, bool),
+        "n_modes": np.zeros(0, np.int16),
+        "mode_t_f": np.zeros((0, m)),
+        "mode_t": np.zeros((0, m, big_n + 1)),
+        "mode_q": np.zeros((0, m, big_n + 1, n)),
+        "mode_qd": np.zeros((0, m, big_n + 1, n)),
+        "mode_tau": np.zeros((0, m, big_n, n)),
+        "mode_signature": np.zeros((0, m, c * n), np.int8),
     }
     return {name: np.concatenate(parts) if parts else empty[name] for name, parts in cols.items()}
+
+
+def _modes_of_v1(job: JobConfig, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The mode arrays of an armtraj.dataset/1 shard: its solution as mode 0, where solved."""
+    s, m = len(arrays["index"]), job.starts
+    n, c = job.n_joints, job.max_circles
+    solved = (arrays["status"] == STATUS_CODES["ok"]) & arrays["feasible"].astype(bool)
+    out = {
+        "n_modes": solved.astype(np.int16),
+        "mode_t_f": np.full((s, m), np.nan),
+        "mode_signature": np.zeros((s, m, c * n), np.int8),
+    }
+    for name in ("t", "q", "qd", "tau"):
+        pad = np.full((s, m, *arrays[name].shape[1:]), np.nan)
+        pad[solved, 0] = arrays[name][solved]
+        out[f"mode_{name}"] = pad
+    out["mode_t_f"][solved, 0] = arrays["t_f"][solved]
+    arm = parse_arm(job.distribution["arm"])
+    for i in np.flatnonzero(solved):  # a handful of circles per record: cheap
+        circles = arrays["circles"][i, : arrays["n_circles"][i]]
+        sig = signature(arm, arrays["q"][i], circles)
+        out["mode_signature"][i, 0, : len(sig)] = sig
+    return out
 
 
 def load_record(

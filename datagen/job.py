@@ -203,7 +203,8 @@ def summary(root: str | Path) -> dict[str, Any]:
     meta = store.read_meta(root)
     job = JobConfig.from_dict(meta["config"])
     hashes: list[str] = []
-    statuses, feasible, t_f, wall = [], [], [], []
+    statuses, feasible, t_f, wall, n_modes = [], [], [], [], []
+    with_modes = meta["schema"] != "armtraj.dataset/1"
     problems: dict[str, str] = {}
     for shard in range(job.n_shards):
         name = store.shard_name(shard)
@@ -213,12 +214,17 @@ def summary(root: str | Path) -> dict[str, Any]:
             continue
         data = store.read_shard(root, shard, ("hash", "status", "feasible", "t_f", "wall_time_s"))
         hashes.extend(str(h) for h in data["hash"])
+        if with_modes:
+            n_modes.append(store.read_shard(root, shard, ("n_modes",))["n_modes"])
+        else:  # armtraj.dataset/1: a solved record's solution is its one mode
+            n_modes.append(((data["status"] == 0) & data["feasible"].astype(bool)).astype(int))
         statuses.append(data["status"])
         feasible.append(data["feasible"])
         t_f.append(data["t_f"])
         wall.append(data["wall_time_s"])
     cat = (lambda xs: np.concatenate(xs)) if statuses else (lambda xs: np.zeros(0))
     status, ok_feasible, tf, wall_s = cat(statuses), cat(feasible), cat(t_f), cat(wall)
+    modes = cat(n_modes)
     good = (status == 0) & ok_feasible.astype(bool)
     counts = {name: int(np.sum(status == code)) for name, code in store.STATUS_CODES.items()}
     stats = None
@@ -237,6 +243,11 @@ def summary(root: str | Path) -> dict[str, Any]:
         "complete": not problems and len(status) == job.n,
         "counts": counts,
         "verified_feasible": int(good.sum()),
+        "modes": {
+            "1": int(np.sum(modes == 1)),
+            "2": int(np.sum(modes == 2)),
+            "3+": int(np.sum(modes >= 3)),
+        },
         "t_f": stats,
         "wall_time_s": {"total": float(wall_s.sum()), "mean": float(wall_s.mean())}
         if len(wall_s)
@@ -244,6 +255,7 @@ def summary(root: str | Path) -> dict[str, Any]:
         "digest": digest(hashes) if not problems and len(status) == job.n else None,
         "partial_digest": digest(hashes),
         "problems": problems,
+        "schema": meta["schema"],
         "config": jsonable(meta["config"]),
         "versions": meta.get("versions", {}),
     }

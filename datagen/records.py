@@ -1,8 +1,8 @@
 """One dataset record: a task solved with the exact OCP, verified, and hashed.
 
 A record is a plain dict (numpy arrays and JSON-able values) so it crosses process and Ray
-boundaries cheaply. Its *deterministic content* (task, solution, status, iterations, starts,
-verifier report) is hashed with :func:`record_hash`; wall times are kept but not hashed, so
+boundaries cheaply. Its *deterministic content* (task, solution, modes, status, iterations,
+starts, verifier report) is hashed with :func:`record_hash`; wall times are kept but not hashed, so
 two runs of the same job give equal hashes record for record.
 """
 
@@ -22,11 +22,24 @@ from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import TaskDistribution
 from armtraj.errors import InputError
 from armtraj.io import dumps, jsonable
-from armtraj.ocp.exact import solve
+from armtraj.ocp.exact import solve_modes
 from armtraj.ocp.structure import OCPConfig
+from armtraj.trajectory import Trajectory
 
 #: Status names and their integer codes in the store (order fixed by the schema).
 STATUS_CODES = {"ok": 0, "infeasible": 1, "failed": 2}
+#: Trajectory fields each stored mode holds.
+MODE_FIELDS = ("t", "q", "qd", "tau")
+#: The stored per-record mode arrays (armtraj.dataset/2), padded to ``job.starts`` modes.
+MODE_ARRAYS = (
+    "n_modes",
+    "mode_t_f",
+    "mode_t",
+    "mode_q",
+    "mode_qd",
+    "mode_tau",
+    "mode_signature",
+)
 #: Extra wall time (s) the worker guard allows beyond ``starts * time_limit``: OCP build, verify.
 GUARD_GRACE_S = 30.0
 
@@ -140,7 +153,8 @@ class TaskSolver:
             problem = self.distribution.sample(self.job.seed, index)
         except InputError as err:
             return failed_record(self.job, index, f"task draw: {err}", time.perf_counter() - began)
-        traj = solve(problem, starts=self.job.starts, config=self.ocp_config)
+        # the answer is `solve`'s whatever the modes; with one start it is the only mode
+        traj, modes = solve_modes(problem, self.job.starts, config=self.ocp_config)
         report = verify(problem, traj)
         wall = time.perf_counter() - began
         has_traj = len(traj.t) > 0
@@ -157,10 +171,32 @@ class TaskSolver:
             "starts_tried": int(traj.extra.get("starts_tried", 0)),
             "starts_ok": int(traj.extra.get("starts_ok", 0)),
             "start_t_f": traj.extra.get("start_t_f", []),
+            "modes": _mode_records(modes, self.job.intervals),
             "verify": report.to_dict(),
             "wall_time_s": wall,
             "solve_time_s": float(traj.solve_time_s),
         }
+
+
+def _mode_records(modes: list[Trajectory], intervals: int) -> list[dict[str, Any]]:
+    """The modes as record entries; mode 0 (the answer) always, the others on the job's grid.
+
+    A mode that `solve` refined to a finer grid (N doubled to pass the verifier) cannot be
+    stored on the job's N grid: it is skipped, not resampled (a resampled trajectory would no
+    longer be the verified one). Mode 0 is the record's own solution, stored or refused with it.
+    """
+    out = []
+    for k, m in enumerate(modes):
+        if k and m.n_intervals != intervals:
+            continue
+        out.append(
+            {
+                "start": int(m.extra["start"]),
+                "signature": [int(v) for v in m.extra["signature"]],
+                **{name: np.asarray(getattr(m, name)) for name in MODE_FIELDS},
+            }
+        )
+    return out
 
 
 def failed_record(job: JobConfig, index: int, message: str, wall_time_s: float) -> dict[str, Any]:
@@ -182,6 +218,7 @@ def failed_record(job: JobConfig, index: int, message: str, wall_time_s: float) 
         "starts_tried": 0,
         "starts_ok": 0,
         "start_t_f": [],
+        "modes": [],
         "verify": None,
         "wall_time_s": float(wall_time_s),
         "solve_time_s": 0.0,
@@ -189,8 +226,11 @@ def failed_record(job: JobConfig, index: int, message: str, wall_time_s: float) 
 
 
 def deterministic_info(record: dict[str, Any]) -> dict[str, Any]:
-    """The hashed, JSON-able part of a record besides its arrays (no wall times)."""
-    return {
+    """The hashed, JSON-able part of a record besides its arrays (no wall times).
+
+    Each mode's start index and signature are in it under ``modes`` (their arrays are hashed
+    with the record's arrays); a record without ``modes`` (armtraj.dataset/1) has no key."""
+    info = {
         "index": record["index"],
         "task": record["task"],
         "status": record["status"],
@@ -201,6 +241,11 @@ def deterministic_info(record: dict[str, Any]) -> dict[str, Any]:
         "start_t_f": record["start_t_f"],
         "verify": record["verify"],
     }
+    if "modes" in record:
+        info["modes"] = [
+            {"start": m["start"], "signature": m["signature"]} for m in record["modes"]
+        ]
+    return info
 
 
 def canonical_json(value: Any) -> str:
@@ -215,13 +260,20 @@ def canonical_json(value: Any) -> str:
 
 
 def record_hash(info: dict[str, Any], arrays: dict[str, np.ndarray | None]) -> str:
-    """SHA-256 over the deterministic info and the solution arrays (float64, little endian)."""
+    """SHA-256 over the deterministic info and the solution arrays (float64, little endian).
+
+    The mode arrays (``MODE_ARRAYS``, the record's padded rows) are hashed after the solution
+    when present; armtraj.dataset/1 records have none, so their hashes are unchanged."""
     h = hashlib.sha256(canonical_json(info).encode())
     for name in ("t", "q", "qd", "tau"):
         arr = arrays.get(name)
         h.update(name.encode())
         if arr is not None:
             h.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
+    if "n_modes" in arrays:
+        for name in MODE_ARRAYS:
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(arrays[name], dtype="<f8").tobytes())
     return h.hexdigest()
 
 

@@ -7,7 +7,9 @@ Layout of ``DIR``::
     DIR/shards/s00000/            one zarr group per shard of ``shard_size`` records
         index, start, goal, circles, n_circles, t, q, qd, tau, t_f, has_traj, status,
         feasible, iterations, starts_tried, starts_ok, wall_time_s, solve_time_s,
-        info (canonical JSON of the deterministic non-array content), hash (per record)
+        info (canonical JSON of the deterministic non-array content), hash (per record),
+        and (armtraj.dataset/2) the modes padded to M = starts: n_modes, mode_t_f (M),
+        mode_t, mode_q, mode_qd, mode_tau, mode_signature (M x C_max*n, 0-padded)
 
 A shard is written into ``DIR/shards/.tmp-*`` and renamed into place when complete, so a
 process killed at any moment leaves either a whole shard or none (plus a stale temporary
@@ -33,6 +35,7 @@ import zarr
 
 from armtraj import __version__
 from armtraj.datagen.records import (
+    MODE_ARRAYS,
     STATUS_CODES,
     JobConfig,
     canonical_json,
@@ -43,7 +46,10 @@ from armtraj.datagen.records import (
 from armtraj.errors import InputError
 from armtraj.io import write_json
 
-SCHEMA = "armtraj.dataset/1"
+#: The schema new datasets are written with: /2 adds every record's modes.
+SCHEMA = "armtraj.dataset/2"
+#: Schemas read (a /1 dataset reads with its solution as its only mode, `load_arrays`).
+SCHEMAS = ("armtraj.dataset/1", SCHEMA)
 SHARDS = "shards"
 #: Arrays read for the per-shard index (small); the rest is read only when asked for.
 INDEX_ARRAYS = ("index", "status", "feasible", "has_traj", "t_f")
@@ -76,7 +82,7 @@ def read_meta(root: str | Path) -> dict[str, Any]:
         attrs = json.loads(path.read_text()).get("attributes", {})
     except (json.JSONDecodeError, AttributeError) as err:
         raise StoreError(f"{root}/zarr.json: unreadable ({err})") from None
-    if attrs.get("schema") != SCHEMA:
+    if attrs.get("schema") not in SCHEMAS:
         raise StoreError(f"{root}: not an armtraj dataset (schema {attrs.get('schema')!r})")
     return attrs
 
@@ -103,6 +109,11 @@ def open_for_job(root: str | Path, job: JobConfig) -> dict[str, Any]:
     root = Path(root)
     if (root / "zarr.json").exists():
         meta = read_meta(root)
+        if meta["schema"] != SCHEMA:  # one schema per directory: never mix record layouts
+            raise StoreError(
+                f"{root} holds a {meta['schema']} dataset, written by an older armtraj; this "
+                f"one writes {SCHEMA} (with modes) and does not resume it: use another --out"
+            )
         old = meta.get("config", {})
         new = job.to_dict()
         if old != new:
@@ -189,7 +200,7 @@ def write_shard(root: str | Path, job: JobConfig, shard: int, records: list[dict
 
 
 def _stack(job: JobConfig, records: list[dict]) -> dict[str, np.ndarray]:
-    n, c, big_n = job.n_joints, job.max_circles, job.intervals
+    n, c, big_n, m = job.n_joints, job.max_circles, job.intervals, job.starts
     s = len(records)
     nan = np.nan
     out: dict[str, np.ndarray] = {
@@ -211,6 +222,13 @@ def _stack(job: JobConfig, records: list[dict]) -> dict[str, np.ndarray]:
         "starts_ok": np.array([r["starts_ok"] for r in records], np.int16),
         "wall_time_s": np.array([r["wall_time_s"] for r in records], np.float64),
         "solve_time_s": np.array([r["solve_time_s"] for r in records], np.float64),
+        "n_modes": np.zeros(s, np.int16),
+        "mode_t_f": np.full((s, m), nan),
+        "mode_t": np.full((s, m, big_n + 1), nan),
+        "mode_q": np.full((s, m, big_n + 1, n), nan),
+        "mode_qd": np.full((s, m, big_n + 1, n), nan),
+        "mode_tau": np.full((s, m, big_n, n), nan),
+        "mode_signature": np.zeros((s, m, c * n), np.int8),
     }
     infos, hashes = [], []
     for i, r in enumerate(records):
@@ -230,9 +248,21 @@ def _stack(job: JobConfig, records: list[dict]) -> dict[str, np.ndarray]:
             for name in ("t", "q", "qd", "tau"):
                 out[name][i] = r[name]
             out["t_f"][i] = r["t"][-1]
+        modes = r["modes"]
+        if len(modes) > m:
+            raise ValueError(f"record {r['index']}: {len(modes)} modes, at most {m} (starts)")
+        out["n_modes"][i] = len(modes)
+        for k, mode in enumerate(modes):
+            if len(mode["t"]) != big_n + 1:  # `records._mode_records` keeps only these
+                raise ValueError(f"record {r['index']}: mode {k} is not on the {big_n} grid")
+            out["mode_t_f"][i, k] = mode["t"][-1]
+            for name in ("t", "q", "qd", "tau"):
+                out[f"mode_{name}"][i, k] = mode[name]
+            out["mode_signature"][i, k, : len(mode["signature"])] = mode["signature"]
         info = deterministic_info(r)
         infos.append(canonical_json(info))
-        hashes.append(record_hash(info, {k: r[k] for k in ("t", "q", "qd", "tau")}))
+        arrays = {k: r[k] for k in ("t", "q", "qd", "tau")}
+        hashes.append(record_hash(info, {**arrays, **{k: out[k][i] for k in MODE_ARRAYS}}))
     out["info"] = np.array(infos, dtype=object).astype(str)
     out["hash"] = np.array(hashes).astype(str)
     return out
@@ -265,6 +295,9 @@ def check_shard(root: str | Path, job: JobConfig, shard: int, entry: dict | None
         return f"unreadable, truncated or corrupted ({type(err).__name__}: {err})"
     expected = list(job.shard_range(shard))
     required = {"index", "info", "hash", "has_traj", "t", "q", "qd", "tau", "status"}
+    with_modes = read_meta(root)["schema"] != "armtraj.dataset/1"
+    if with_modes:
+        required |= set(MODE_ARRAYS)
     if not required <= set(data):
         return f"incomplete: arrays {sorted(required - set(data))} missing"
     if data["index"].tolist() != expected:
@@ -276,6 +309,10 @@ def check_shard(root: str | Path, job: JobConfig, shard: int, entry: dict | None
             return f"corrupted: record {expected[i]} has unreadable info"
         has = bool(data["has_traj"][i])
         arrays = {k: (data[k][i] if has else None) for k in ("t", "q", "qd", "tau")}
+        if with_modes:
+            arrays.update({k: data[k][i] for k in MODE_ARRAYS})
+            if len(info.get("modes", ())) != int(data["n_modes"][i]):
+                return f"corrupted: record {expected[i]} mode count does not match its info"
         if record_hash(info, arrays) != str(data["hash"][i]):
             return f"corrupted: record {expected[i]} does not match its hash"
         if STATUS_CODES.get(info["status"]) != int(data["status"][i]):

@@ -192,3 +192,23 @@ def test_seeds_keep_to_the_tool_speed_limit(case1):
     speed = np.linalg.norm(tool_velocity_np(crawl.arm, guess.q, guess.qd), axis=-1)
     assert speed.max() <= SeedConfig().speed * 1e-3 * (1 + 1e-9)
     assert guess.t_f > 100 * free.t_f
+
+
+def test_solve_modes_keeps_every_distinct_verified_optimum(case1):
+    # one circle between the rest pose and the goal: link 2 passes it above or below
+    problem = Problem(
+        arm=case1.arm, start=(2.356, 0.0), goal=(0.8, 0.3), circles=((0.0, 0.24, 0.03),)
+    )
+    answer, modes = exact.solve_modes(problem, 4)
+    assert len(modes) >= 2
+    assert len({tuple(m.extra["signature"]) for m in modes}) >= 2
+    for m in modes:
+        assert len(m.extra["signature"]) == problem.arm.n
+        assert verify(problem, m).feasible
+    assert [m.t_f for m in modes[1:]] == sorted(m.t_f for m in modes[1:])
+    plain = solve(problem, starts=4)  # modes change nothing of solve's answer
+    for traj in (answer, modes[0]):
+        assert np.array_equal(traj.q, plain.q) and np.array_equal(traj.tau, plain.tau)
+    assert modes[0].extra["start"] == plain.extra["start_won"]
+    assert answer.extra["start_verified"] == plain.extra["start_verified"]
+    assert "modes" not in plain.extra and "signature" not in plain.extra

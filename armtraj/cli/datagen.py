@@ -136,6 +136,8 @@ def _info(args: argparse.Namespace) -> int:
         + ", ".join(f"{k} {v}" for k, v in result["counts"].items())
         + f"; verified feasible {result['verified_feasible']}"
     )
+    modes = result["modes"]
+    print(f"  modes: {modes['1']} records with 1, {modes['2']} with 2, {modes['3+']} with 3+")
     if result["t_f"]:
         s = result["t_f"]
         print(

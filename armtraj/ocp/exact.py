@@ -7,6 +7,8 @@ against the verifier's integrator) and, where that does not do, a finer grid (N 
 from the coarse solution's collocation polynomials, up to `MAX_REFINEMENTS` times); a speed
 bulge or joint-limit excess between the nodes by a tighter back-off (re-solved warm). A time
 budget stops new starts and repairs once spent, and IPOPT mid-solve at the deadline.
+`solve_modes` goes on after the answer: it verifies the other converged starts too and keeps
+the distinct verified optima (modes, `armtraj.ocp.homotopy`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 
 from armtraj.check.verifier import VerifyReport, verify
 from armtraj.geometry import pose_clearance
+from armtraj.ocp.homotopy import same_mode, signature
 from armtraj.ocp.polish import polish
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
@@ -106,6 +109,40 @@ def solve(
     ``budget_ran_out``. The build of a structure's solver (a second or more, once per
     process) counts against the budget but is not interrupted.
     """
+    return _solve(problem, starts, config, seeds, check, time_budget_s, modes=False)[0]
+
+
+def solve_modes(
+    problem: Problem,
+    starts: int,
+    *,
+    config: OCPConfig | None = None,
+    seeds: SeedConfig | None = None,
+    time_budget_s: float | None = None,
+) -> tuple[Trajectory, list[Trajectory]]:
+    """`solve` (with ``check``) and every distinct verified local optimum it can find.
+
+    The answer is exactly `solve`'s. Then the converged starts that were not verified yet are
+    verified (and repaired) the same way, while the time budget lasts. The modes are the
+    answer first, then the other verified starts fastest first, dropping any that is the same
+    mode (`armtraj.ocp.homotopy.same_mode`) as one already kept. Each mode's ``extra`` has
+    ``signature`` (list of C*n ints, `armtraj.ocp.homotopy.signature`) and ``start`` (the
+    start's index). No modes when the answer is not ``ok``.
+    """
+    return _solve(problem, starts, config, seeds, True, time_budget_s, modes=True)
+
+
+def _solve(
+    problem: Problem,
+    starts: int,
+    config: OCPConfig | None,
+    seeds: SeedConfig | None,
+    check: bool,
+    time_budget_s: float | None,
+    *,
+    modes: bool,
+) -> tuple[Trajectory, list[Trajectory]]:
+    """`solve`'s body; with ``modes``, also the distinct verified optima (`solve_modes`)."""
     if starts < 1:
         raise ValueError(f"starts: must be at least 1, got {starts}")
     if time_budget_s is not None and not time_budget_s > 0:
@@ -124,7 +161,7 @@ def solve(
             proof,
             solve_time_s=time.perf_counter() - clock.began,
             extra={"starts_tried": 0, "starts_ok": 0, **budget_extra},
-        )
+        ), []
     ocp = ocp_for(Structure.of(problem), config)
     paths = seed_paths(problem, seeds, starts)
     results: list[OCPSolution] = []
@@ -179,8 +216,35 @@ def solve(
             solve_time_s=elapsed,
             iterations=iterations,
             extra=extra,
-        )
-    return replace(traj, solve_time_s=elapsed, iterations=iterations, extra={**traj.extra, **extra})
+        ), []
+    traj = replace(traj, solve_time_s=elapsed, iterations=iterations, extra={**traj.extra, **extra})
+    if not (modes and check and traj.status == "ok"):
+        return traj, []
+    # The answer is final above (bit-identical to `solve`); only then are the other starts
+    # verified, so their repairs change nothing of it.
+    order = sorted(ok, key=lambda i: results[i].trajectory.t_f)
+    unverified = [i for i in order if extra["start_verified"][i] is None]
+    found = [(extra["start_won"], traj)]
+    for i in unverified:
+        if clock.spent():
+            break
+        verdict = _verified(ocp, problem, results[i], clock)
+        if verdict.report.feasible:
+            found.append((i, verdict.trajectory))
+    return traj, _distinct_modes(problem, found)
+
+
+def _distinct_modes(problem: Problem, found: list[tuple[int, Trajectory]]) -> list[Trajectory]:
+    """The answer (first of ``found``), then the others fastest first, one per mode."""
+    circles = problem.circles_array
+    kept: list[tuple[Trajectory, tuple[int, ...]]] = []
+    rest = sorted(found[1:], key=lambda f: f[1].t_f)
+    for start, traj in [found[0], *rest]:
+        sig = signature(problem.arm, traj.q, circles)
+        if any(same_mode(traj.q, sig, k.q, k_sig) for k, k_sig in kept):
+            continue
+        kept.append((traj.with_extra(signature=list(sig), start=int(start)), sig))
+    return [k for k, _ in kept]
 
 
 def _out_of_time(clock: _Clock, trajs: list[Trajectory], paths: list) -> str:
