@@ -91,6 +91,7 @@ def _short(result: dict) -> dict:
         "complete",
         "counts",
         "verified_feasible",
+        "modes",
         "t_f",
         "digest",
         "problems",
