@@ -10,6 +10,7 @@ coefficients, and reparametrised by arc length for the retiming.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.interpolate import BSpline
@@ -27,14 +28,23 @@ class PathConfig:
     speed_weight: float = 0.5  #: weight of the predicted speeds against the angles in the fit
     clear_samples: int = 64  #: path samples checked against the circles
     clear_iterations: int = 16  #: Gauss-Newton steps pushing the path out of circles
-    clear_margin: float = 0.002  #: m, aimed for beyond the task's clearance
+    #: m: a path within this of the task's clearance is left as it is (the exact OCP, which
+    #: keeps the clearance at its knots, dips about as far between them); one that is not is
+    #: pushed out to the clearance
+    clear_tolerance: float = 0.0005
     clear_step: float = 0.3  #: rad, largest change of a coefficient per step
+    #: weight of the coefficients' own size against their second differences in the push:
+    #: small, so that a path moves as a smooth bend, not a bump (a bump's curvature costs
+    #: far more time than the detour: +30% on the paper's case 2 from a 3 mm bump)
+    clear_stiffness: float = 0.01
 
     def __post_init__(self) -> None:
         if self.coefficients < 5:
             raise ValueError("PathConfig.coefficients: at least 5")
-        if self.clear_samples < 2 or self.clear_iterations < 0 or self.clear_margin < 0:
-            raise ValueError("PathConfig: samples >= 2, iterations and margin >= 0")
+        if self.clear_samples < 2 or self.clear_iterations < 0 or self.clear_tolerance < 0:
+            raise ValueError("PathConfig: samples >= 2, iterations and tolerance >= 0")
+        if not self.clear_stiffness > 0:
+            raise ValueError("PathConfig.clear_stiffness: must be positive")
 
 
 def fit_path(guess: Guess, config: PathConfig) -> BSpline:
@@ -59,9 +69,15 @@ def fit_path(guess: Guess, config: PathConfig) -> BSpline:
 def clear_path(
     path: BSpline, arm: Arm, circles: np.ndarray, clearance: float, config: PathConfig
 ) -> BSpline:
-    """The path with its interior coefficients moved (least change, Gauss-Newton on the
-    violated samples) until every sampled pose clears every circle by ``clearance`` plus the
-    margin; the ends stay pinned. Unchanged when it already does."""
+    """The path with its interior coefficients moved until every sampled pose clears every
+    circle by ``clearance`` (up to ``config.clear_tolerance``); the ends stay pinned.
+    Unchanged when it already does.
+
+    Each Gauss-Newton step constrains only the deepest sample of each violated stretch (the
+    local minima of each link's gap to each circle: neighbouring samples give near-parallel
+    rows whose least-change solution is a large, wiggly move) and takes the change of least
+    bending (second differences of the coefficients), so the path bends smoothly around the
+    circle instead of growing a bump that the retiming must slow down for."""
     circles = np.asarray(circles, float).reshape(-1, 3)
     if not len(circles) or config.clear_iterations == 0:
         return path
@@ -69,24 +85,39 @@ def clear_path(
     basis = BSpline(path.t, np.eye(m), 3)(np.linspace(0.0, 1.0, config.clear_samples))
     B0 = basis[:, 2 : m - 2]  # the free coefficients' columns
     ctrl = np.array(path.c, float)
-    target = clearance + config.clear_margin
+    inverse = _bending_inverse(m, ctrl.shape[1], config.clear_stiffness)
     for _ in range(config.clear_iterations):
         gaps, grad = circle_gaps_with_gradient(arm, basis @ ctrl, circles)
-        need = target - gaps  # (S, n, C)
-        hit = np.argwhere(need > 0)
-        if not len(hit):
+        need = clearance - gaps  # (S, n, C)
+        if not np.any(need > config.clear_tolerance):
             break
+        deepest = need > 0
+        deepest[1:] &= need[1:] >= need[:-1]
+        deepest[:-1] &= need[:-1] >= need[1:]
+        hit = np.argwhere(deepest)
         i = hit[:, 0]
         # d gap / d ctrl[f, j] = B0[i, f] * d gap / d q_j
         G = (B0[i, :, None] * grad[i, hit[:, 1], hit[:, 2], None, :]).reshape(len(hit), -1)
-        # Damped least-change step (neighbouring samples give near-parallel rows), capped:
-        # the linearisation holds only near the path.
-        GG = G @ G.T
-        damping = 1e-3 * float(np.mean(np.diag(GG))) + 1e-12
-        step = G.T @ np.linalg.solve(GG + damping * np.eye(len(hit)), need[tuple(hit.T)])
+        GW = G @ inverse
+        GG = GW @ G.T
+        damping = 1e-6 * float(np.mean(np.diag(GG))) + 1e-12
+        step = GW.T @ np.linalg.solve(GG + damping * np.eye(len(hit)), need[tuple(hit.T)])
+        # Capped: the linearisation holds only near the path.
         step *= min(1.0, config.clear_step / max(float(np.max(np.abs(step))), 1e-12))
         ctrl[2 : m - 2] += step.reshape(m - 4, -1)
     return BSpline(path.t, ctrl, 3)
+
+
+@lru_cache(maxsize=16)
+def _bending_inverse(m: int, n: int, stiffness: float) -> np.ndarray:
+    """The inverse metric of the push on ``m - 4`` free coefficients of n joints: second
+    differences plus ``stiffness`` times the identity, flattened row-major (coefficient f of
+    joint j is entry ``f * n + j``)."""
+    bending = np.diff(np.eye(m), 2, axis=0)[:, 2 : m - 2]
+    metric = bending.T @ bending + stiffness * np.eye(m - 4)
+    inverse = np.kron(np.linalg.inv(metric), np.eye(n))
+    inverse.flags.writeable = False
+    return inverse
 
 
 class ArcPath:

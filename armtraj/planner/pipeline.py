@@ -25,6 +25,8 @@ the fallback was used in ``extra["fallback"]``.
 
 from __future__ import annotations
 
+import copy
+import math
 import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
@@ -36,7 +38,7 @@ import numpy as np
 
 from armtraj.check.certificate import CertifyConfig, proves_disconnected
 from armtraj.check.fastcheck import FastChecker, FastReport
-from armtraj.geometry import circle_gaps
+from armtraj.geometry import circle_gaps, pose_clearance
 from armtraj.ocp.exact import solve
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
@@ -85,6 +87,16 @@ class PlannerConfig:
     #: before falling back, plan once more from the shortest path on this joint-space grid
     #: (None: never)
     rescue: SeedConfig | None = SeedConfig(cells_2link=31)
+    #: network heads planned as hypotheses, best-scored first (None: every head of the model)
+    heads: int | None = None
+    #: the straight joint-space line as one more hypothesis where it is free: the optimum of
+    #: most such tasks (speed-limited), at the cost of one retiming
+    straight: bool = True
+    #: shortest paths of the rescue's joint-space grid planned as hypotheses too (about 10 ms
+    #: for the grid: off by default, the rescue uses it when every hypothesis fails)
+    grid_paths: int = 0
+    #: hypotheses projected and checked, in order of their retimed t_f, until one passes
+    projections: int = 3
     torch_threads: int = 1  #: the network is small: threads cost more than they save
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
@@ -99,6 +111,10 @@ class PlannerConfig:
             raise ValueError("PlannerConfig: iteration caps and fallback_starts must be positive")
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise ValueError("PlannerConfig.time_budget_s: must be positive (or None)")
+        if (self.heads is not None and self.heads < 1) or self.grid_paths < 0:
+            raise ValueError("PlannerConfig: heads must be positive (or None), grid_paths >= 0")
+        if self.projections < 1:
+            raise ValueError("PlannerConfig.projections: at least 1")
         if not 1.0 <= self.project_stretch < 1.2:
             raise ValueError("PlannerConfig.project_stretch: must be in [1, 1.2)")
 
@@ -123,6 +139,10 @@ class Planner:
         else:
             self.model = load_model(shipped_model_path() if model is None else model)
         self.torch = torch
+        # In double precision a task's prediction does not depend on the batch it came in
+        # (float32 rounds differently per batch size, and the circle clearing's choice of
+        # samples can turn a 1e-7 difference into a different path).
+        self.net = copy.deepcopy(self.model.net).double()
         self.param = self.model.param
         self.ocp_config = OCPConfig(N=self.param.N)
         self._ocps: dict[Structure, MinTimeOCP] = {}
@@ -161,7 +181,12 @@ class Planner:
 
     # -- stages -----------------------------------------------------------------------------
     def predict(self, problems: list[Problem]) -> list[Guess]:
-        """Decoded network predictions for a batch of tasks (one forward pass)."""
+        """Decoded network predictions for a batch of tasks (one forward pass): each task's
+        best-scored head."""
+        return [heads[0] for heads in self.predict_heads(problems)]
+
+    def predict_heads(self, problems: list[Problem]) -> list[list[Guess]]:
+        """Every head's decoded prediction per task, best-scored first (one forward pass)."""
         from armtraj.models.network import circle_features, task_features
 
         torch = self.torch
@@ -181,24 +206,25 @@ class Planner:
             circles[i, : len(p.circles)] = p.circles_array
             mask[i, : len(p.circles)] = True
         with torch.no_grad():
-            y = (
-                self.model.net.predict(
-                    torch.as_tensor(task_features(start, goal), dtype=torch.float32),
-                    torch.as_tensor(circle_features(circles), dtype=torch.float32),
-                    torch.as_tensor(mask),
-                )
-                .numpy()
-                .astype(float)
+            y, scores = self.net.predict_heads(
+                torch.as_tensor(task_features(start, goal), dtype=torch.float64),
+                torch.as_tensor(circle_features(circles), dtype=torch.float64),
+                torch.as_tensor(mask),
             )
+        y, scores = y.numpy().astype(float), scores.numpy()
+        keep = y.shape[1] if self.config.heads is None else min(self.config.heads, y.shape[1])
         return [
-            self.param.decode(
-                y[i],
-                p.start,
-                p.goal,
-                np.asarray(p.arm.velocity_limit),
-                np.asarray(p.arm.torque_limit),
-                p.arm.model,
-            )
+            [
+                self.param.decode(
+                    y[i, k],
+                    p.start,
+                    p.goal,
+                    np.asarray(p.arm.velocity_limit),
+                    np.asarray(p.arm.torque_limit),
+                    p.arm.model,
+                )
+                for k in np.argsort(-scores[i], kind="stable")[:keep]
+            ]
             for i, p in enumerate(problems)
         ]
 
@@ -211,15 +237,34 @@ class Planner:
         if mode not in MODES:
             raise ValueError(f"mode: one of {MODES}, got {mode!r}")
         began = time.perf_counter()
-        guesses = self.predict(problems)
+        heads = self.predict_heads(problems)
         predict_each = (time.perf_counter() - began) / max(len(problems), 1)
         return [
-            self._finish(p, g, mode, predict_each) for p, g in zip(problems, guesses, strict=True)
+            self._finish(p, h, mode, predict_each) for p, h in zip(problems, heads, strict=True)
         ]
 
-    def _finish(self, problem: Problem, guess: Guess, mode: str, predict_s: float) -> Trajectory:
+    def _hypotheses(self, problem: Problem, heads: list[Guess]) -> list[Hypothesis]:
+        """The paths to plan: the network's heads, the straight line, the grid's paths."""
+        out = [Hypothesis(f"network:{k}", g) for k, g in enumerate(heads)]
+        seeds = self.config.rescue or SeedConfig()
+        line = np.stack([problem.start, problem.goal])
+        if self.config.straight and _line_is_free(problem):
+            out.append(Hypothesis("straight", path_guess(problem, line, self.param.N, seeds)))
+        if self.config.grid_paths:
+            for path in seed_paths(problem, seeds, self.config.grid_paths + 1):
+                if len(path) > 2 or not self.config.straight:  # the line is there already
+                    guess = path_guess(problem, path, self.param.N, seeds)
+                    out.append(Hypothesis("grid", guess))
+        return out
+
+    def _finish(
+        self, problem: Problem, heads: list[Guess], mode: str, predict_s: float
+    ) -> Trajectory:
         stages: dict[str, float] = {"predict_s": predict_s}
-        first = self._candidate(problem, guess, mode, stages)
+        if mode == "raw":
+            first = self._candidate(problem, heads[0], mode, stages)
+        else:
+            first = self._best_candidate(problem, self._hypotheses(problem, heads), mode, stages)
         tried = first.tried
         if first.passed or not self.config.fallback:
             answered = "candidate" if first.passed else "none"
@@ -232,6 +277,8 @@ class Planner:
                     tried,
                     first.report,
                     refine_rejected=first.refine_rejected,
+                    source=first.source if first.passed else None,
+                    hypotheses=first.hypotheses,
                 ),
             )
         rejected = Rejected(first.trajectory.method, first.report)
@@ -241,7 +288,14 @@ class Planner:
             proved = proves_disconnected(problem, self.config.certify)
             stages["certify_s"] = time.perf_counter() - t0
             if proved:
-                record = PlanRecord(mode, "certificate", stages, tried, rejected=rejected)
+                record = PlanRecord(
+                    mode,
+                    "certificate",
+                    stages,
+                    tried,
+                    rejected=rejected,
+                    hypotheses=first.hypotheses,
+                )
                 return Trajectory.failure(
                     problem.arm.n,
                     "infeasible",
@@ -276,6 +330,8 @@ class Planner:
                     rejected,
                     own,
                     rescue.refine_rejected,
+                    source="rescue",
+                    hypotheses=first.hypotheses,
                 )
                 return _planned(rescue, record, iterations)
         t0 = time.perf_counter()
@@ -285,7 +341,9 @@ class Planner:
             problem, starts=self.config.fallback_starts, config=self.ocp_config, time_budget_s=left
         )
         stages["fallback_s"] = time.perf_counter() - t0
-        record = PlanRecord(mode, "fallback", stages, tried, rejected=rejected)
+        record = PlanRecord(
+            mode, "fallback", stages, tried, rejected=rejected, hypotheses=first.hypotheses
+        )
         return replace(
             exact,
             method="fallback-exact",
@@ -301,40 +359,85 @@ class Planner:
         if mode == "raw":
             cand = _trajectory(guess, "raw")
             return _Candidate(cand, self._timed_check(problem, cand, stages))
-        projected, cand, report = self._project(problem, guess, stages)
-        if mode != "refine":
-            return _Candidate(cand, report)
+        return self._best_candidate(problem, [Hypothesis("guess", guess)], mode, stages)
+
+    def _best_candidate(
+        self,
+        problem: Problem,
+        hypotheses: list[Hypothesis],
+        mode: str,
+        stages: dict[str, float],
+    ) -> _Candidate:
+        """The mode's candidate from several hypotheses: each path fitted, cleared and
+        retimed; then, in order of retimed t_f, projected and checked until one passes (at
+        most ``projections``); in refine mode the one that passed is refined."""
         t0 = time.perf_counter()
-        # Circles far from the predicted path cannot become active in a few iterations:
-        # refine without them (a smaller NLP); the check sees them all.
+        timed = [(self._retimed(problem, h.guess), h) for h in hypotheses]
+        # The retimed t_f is what the projection keeps (up to its speed stretch): the order
+        # of the final t_f. A path with no timing within the limits goes last, unretimed.
+        timed.sort(key=lambda pair: math.inf if pair[0] is None else pair[0].t_f)
+        stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
+        first: tuple[Guess, _Candidate] | None = None
+        for rank, (retimed, hyp) in enumerate(timed[: self.config.projections]):
+            projected, cand, report = self._project(problem, retimed or hyp.guess, stages)
+            found = _Candidate(
+                cand, report, tried=rank + 1, source=hyp.source, hypotheses=len(hypotheses)
+            )
+            first = first or (projected, found)
+            if found.passed:
+                break
+        assert first is not None
+        if not found.passed:  # go on from the most promising hypothesis
+            projected, found = first[0], replace(first[1], tried=found.tried)
+        if mode != "refine":
+            return found
+        return self._refined(problem, projected, found, stages)
+
+    def _refined(
+        self, problem: Problem, projected: Guess, found: _Candidate, stages: dict[str, float]
+    ) -> _Candidate:
+        """IPOPT warm-started from the projection; kept if it passes the check and is not
+        slower than a projection that passes too."""
+        t0 = time.perf_counter()
+        # Circles far from the path cannot become active in a few iterations: refine without
+        # them (a smaller NLP); the check sees them all.
         near = _near_circles(problem, projected.q, self.config.prune_distance)
         refined = replace(self._ocp(near).solve(near, projected).trajectory, method="refined")
         stages["refine_s"] = stages.get("refine_s", 0.0) + time.perf_counter() - t0
         refined_report = self._timed_check(problem, refined, stages)
+        tried = found.tried + 1
         # Keep the projection when the refined iterate fails the check or is slower (an
         # iteration cap can end IPOPT anywhere).
-        if _passed(refined_report) and (not _passed(report) or refined.t_f <= cand.t_f):
-            return _Candidate(refined, refined_report, refined.iterations, tried=2)
+        if _passed(refined_report) and (not found.passed or refined.t_f <= found.trajectory.t_f):
+            return replace(
+                found,
+                trajectory=refined,
+                report=refined_report,
+                iterations=refined.iterations,
+                tried=tried,
+            )
         why = refined.message if not _passed(refined_report) else "slower than the projection"
         if refined_report is not None and not refined_report.feasible:
             why = f"{refined.message}; the check rejects it: {refined_report.reason}"
-        return _Candidate(cand, report, refined.iterations, tried=2, refine_rejected=why)
+        return replace(found, iterations=refined.iterations, tried=tried, refine_rejected=why)
 
-    def _project(self, problem: Problem, guess: Guess, stages: dict[str, float]):
-        """Path fit, circle clearing, retiming, projection and check (with one speed repair):
-        the projected guess, its trajectory and the check's report."""
-        t0 = time.perf_counter()
+    def _retimed(self, problem: Problem, guess: Guess) -> Guess | None:
+        """The guess's path fitted, cleared of circles and retimed (None: no timing)."""
         cfg = self.config
         path = fit_path(guess, cfg.path)
         path = clear_path(path, problem.arm, problem.circles_array, problem.clearance, cfg.path)
-        retimed = self._retimer(problem).retime(problem, path, self.param.N)
-        stages["retime_s"] = time.perf_counter() - t0
+        return self._retimer(problem).retime(problem, path, self.param.N)
+
+    def _project(self, problem: Problem, retimed: Guess, stages: dict[str, float]):
+        """Projection and check of a retimed guess (with one speed repair): the projected
+        guess, its trajectory and the check's report."""
+        cfg = self.config
         projector = self._projector(problem)
         t1 = time.perf_counter()
         projected = projector.project_within_limits(
-            problem, retimed or guess, cfg.project_stretch, cfg.project_iterations, cfg.speed_rounds
+            problem, retimed, cfg.project_stretch, cfg.project_iterations, cfg.speed_rounds
         )
-        stages["project_s"] = time.perf_counter() - t1
+        stages["project_s"] = stages.get("project_s", 0.0) + time.perf_counter() - t1
         cand = _trajectory(projected, "projected")
         report = self._timed_check(problem, cand, stages)
         if report is not None and report.reason == "speed":
@@ -366,14 +469,24 @@ def _passed(report: FastReport | None) -> bool:
 
 
 @dataclass(frozen=True)
+class Hypothesis:
+    """One path to plan: a guess and where it came from."""
+
+    source: str  #: "network:K" (head K by score), "straight", "grid" or "guess"
+    guess: Guess
+
+
+@dataclass(frozen=True)
 class _Candidate:
     """One candidate trajectory with its fast check and what it cost."""
 
     trajectory: Trajectory
     report: FastReport | None
     iterations: int = 0  #: solver iterations spent on it
-    tried: int = 1  #: candidates built for it (projection, and refinement in refine mode)
+    tried: int = 1  #: candidates built for it (projections, and refinement in refine mode)
     refine_rejected: str | None = None  #: why a refined iterate was not kept
+    source: str | None = None  #: the hypothesis it came from
+    hypotheses: int = 1  #: hypotheses retimed to find it
 
     @property
     def passed(self) -> bool:
@@ -401,6 +514,16 @@ def _planned(cand: _Candidate, record: PlanRecord, iterations: int | None = None
         iterations=cand.iterations if iterations is None else iterations,
         plan=record,
     )
+
+
+def _line_is_free(problem: Problem, samples: int = 40) -> bool:
+    """Whether the straight joint-space line from start to goal keeps the clearance (sampled):
+    only then is it a hypothesis worth its retiming (clearing a blocked line costs a dozen
+    Gauss-Newton steps, and the network's heads cover the ways round)."""
+    s = np.linspace(0.0, 1.0, samples)[:, None]
+    line = (1 - s) * np.asarray(problem.start) + s * np.asarray(problem.goal)
+    gap = pose_clearance(problem.arm, line, problem.circles_array, problem.body)
+    return bool(np.min(gap) >= problem.clearance)
 
 
 def _near_circles(problem: Problem, q: np.ndarray, distance: float) -> Problem:

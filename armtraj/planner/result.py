@@ -2,7 +2,8 @@
 
 A planned `Trajectory` carries one `PlanRecord` in its ``plan`` field. In the trajectory file
 it is written under the keys earlier versions used (``stages``, ``check``, ``fallback``,
-``rescued``, ``rejected``), plus ``answered_by``, ``candidates`` and ``refine_rejected``.
+``rescued``, ``rejected``), plus ``answered_by``, ``candidates``, ``hypotheses``, ``source``
+and ``refine_rejected``.
 """
 
 from __future__ import annotations
@@ -38,6 +39,10 @@ class PlanRecord:
     rescue_stages: dict[str, float] = field(default_factory=dict)  #: the rescue's own stages
     #: a refined iterate that was not kept, and why (its IPOPT status or the check's reason)
     refine_rejected: str | None = None
+    #: the hypothesis the answer came from ("network:K", "straight", "grid", "rescue"; None
+    #: when no candidate answered)
+    source: str | None = None
+    hypotheses: int = 0  #: hypotheses (paths) retimed before the first projection
 
     def __post_init__(self) -> None:
         if self.answered_by not in ANSWERED_BY:
@@ -63,6 +68,8 @@ class PlanRecord:
             "fallback": self.fallback,
             "answered_by": self.answered_by,
             "candidates": self.candidates,
+            "hypotheses": self.hypotheses,
+            "source": self.source,
             "mode": self.mode,
         }
         if self.answered_by != "certificate" and self.answered_by != "fallback":
