@@ -12,6 +12,7 @@ and count), which saves solving them twice. Medians and ratios come from this on
 
     python bench/bench_planner.py --n 200 --seed 0 --reference runs/eval200
     python bench/bench_planner.py --n 200 --seed 7 --starts 8
+    python bench/bench_planner.py --n 200 --seed 0 --starts 4 --budget 10
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from armtraj.eval.results import read_rows
 from armtraj.io import write_json
 from armtraj.ocp.exact import solve
 from armtraj.ocp.structure import Structure
+from armtraj.paper import PAPER_CASES, load_case
 from armtraj.planner.pipeline import MODES, Planner, PlannerConfig
 from armtraj.trajectory import STATUSES
 
@@ -88,6 +90,7 @@ class ModeRun:
     loop_each: float
     batch_each: float
     answers: list[str]  #: who answered (ANSWERS)
+    sources: list[str]  #: the hypothesis a candidate answer came from ("None": no candidate)
 
 
 def loop_against_batch(planner, tasks, mode: str, repeats: int) -> tuple[float, float]:
@@ -112,6 +115,14 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7, help="task seed (the shipped model's data: 1)")
     ap.add_argument("--starts", type=int, default=8, help="multi-start count of the reference")
     ap.add_argument("--reference", type=Path, help="an `armtraj eval` folder to take it from")
+    ap.add_argument(
+        "--budget",
+        type=float,
+        default=None,
+        help="time budget (s) of each exact solve, cold and reference (default: none); a "
+        "reference that runs out counts as unsolved, and a budgeted cold solve can only be "
+        "faster, so the speed-up it gives is conservative",
+    )
     ap.add_argument("--wait-minutes", type=float, default=0, help="for a --reference eval")
     ap.add_argument("--model", default=None, help="run folder (default: the shipped model)")
     ap.add_argument("--repeats", type=int, default=3, help="of the loop-against-batch timing")
@@ -132,10 +143,10 @@ def main() -> None:
     cold, reference = [], []
     for k, p in enumerate(tasks):
         began = time.perf_counter()
-        solve(p, starts=1)
+        solve(p, starts=1, time_budget_s=args.budget)
         cold.append(time.perf_counter() - began)
         if args.reference is None:
-            best = solve(p, starts=args.starts)
+            best = solve(p, starts=args.starts, time_budget_s=args.budget)
             ok = is_feasible(verify(p, best), best)
             reference.append(best.t_f if ok else None)
         print(f"exact {k + 1}/{len(tasks)}", file=sys.stderr, flush=True)
@@ -144,7 +155,7 @@ def main() -> None:
     runs = {}
     for mode in MODES:
         shipped = bare if mode == "raw" else planner
-        lat, outcomes, viol, stages, answers = [], [], [], [], []
+        lat, outcomes, viol, stages, answers, sources = [], [], [], [], [], []
         for p in tasks:
             began = time.perf_counter()
             traj = shipped.plan(p, mode)
@@ -156,6 +167,7 @@ def main() -> None:
             ok = is_feasible(verify(p, traj), traj)
             outcomes.append((ok, fb, traj.t_f, traj.status))
             answers.append(answered_by(info))
+            sources.append(str(info.get("source")))
             # the first candidate's check: kept where a rescue, certificate or fallback followed
             first = info.get("rescued", info).get("rejected") or info
             check = first.get("check")
@@ -164,7 +176,15 @@ def main() -> None:
         print(f"{mode}: done", file=sys.stderr, flush=True)
         loop_each, batch_each = loop_against_batch(bare, tasks, mode, args.repeats)
         runs[mode] = ModeRun(
-            shipped.config.fallback, lat, outcomes, viol, stages, loop_each, batch_each, answers
+            shipped.config.fallback,
+            lat,
+            outcomes,
+            viol,
+            stages,
+            loop_each,
+            batch_each,
+            answers,
+            sources,
         )
 
     if args.reference is not None:
@@ -195,6 +215,8 @@ def main() -> None:
                 "speedup_vs_exact_cold": cold_median / np.median(lat),
                 "gap_median_pct": 100 * pct(gaps, 50),
                 "gap_p95_pct": 100 * pct(gaps, 95),
+                "gap_max_pct": 100 * pct(gaps, 100),
+                "sources": {k: run.sources.count(k) for k in sorted(set(run.sources))},
                 "plan_loop_ms_per_task": 1e3 * run.loop_each,
                 "plan_batch_ms_per_task": 1e3 * run.batch_each,
                 "stage_median_ms_without_fallback": {
@@ -223,15 +245,15 @@ def main() -> None:
     )
     print(
         "| mode | fallback | verified % | without fallback % | median ms | p95 ms | "
-        "speed-up vs exact | gap median % | gap p95 % |"
+        "speed-up vs exact | gap median % | gap p95 % | gap max % |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['mode']} | {'yes' if r['fallback'] else 'no'} | {r['verified_pct']:.1f} | "
             f"{r['verified_without_fallback_pct']:.1f} | {r['latency_median_ms']:.1f} | "
             f"{r['latency_p95_ms']:.1f} | {r['speedup_vs_exact_cold']:.1f}x | "
-            f"{r['gap_median_pct']:.2f} | {r['gap_p95_pct']:.2f} |"
+            f"{r['gap_median_pct']:.2f} | {r['gap_p95_pct']:.2f} | {r['gap_max_pct']:.2f} |"
         )
     print(
         "| mode | median ms (solved tasks) | p95 ms (solved tasks) | plan loop ms/task | "
@@ -257,13 +279,48 @@ def main() -> None:
             f"{r['mode']}: answered by (all tasks) {r['answered_by']}; "
             f"(solved tasks) {r['answered_by_solvable']}"
         )
+        print(f"{r['mode']}: candidate answers by hypothesis source {r['sources']}")
         print(
             f"{r['mode']}: status counts {r['status_counts']}; "
             f"sum of t_f over ok {r['t_f_sum_ok']!r}"
         )
+    paper = paper_cases(planner, max(args.starts, 8))
+    print(
+        f"paper cases against the exact {max(args.starts, 8)}-start optimum (gap %, who answered; "
+        "raw as `armtraj plan --mode raw` plans it, with the fallback):"
+    )
+    print("| case | exact t_f | " + " | ".join(MODES) + " |")
+    print("|---|---|" + "---|" * len(MODES))
+    for row in paper:
+        cells = " | ".join(
+            f"{row[m]['gap_pct']:+.2f} ({row[m]['source'] or row[m]['answered_by']})"
+            f"{'' if row[m]['verified'] else ' not verified'}"
+            for m in MODES
+        )
+        print(f"| {row['case']} | {row['exact_t_f']:.4f} | {cells} |")
     if args.json:
-        summary = {"cold_median_s": cold_median, "rows": rows, "n": len(tasks)}
+        summary = {"cold_median_s": cold_median, "rows": rows, "n": len(tasks), "paper": paper}
         write_json(args.json, {**summary, "solvable": len(solvable)})
+
+
+def paper_cases(planner: Planner, starts: int) -> list[dict]:
+    """The paper's four cases planned in every mode, against the exact multi-start optimum."""
+    rows = []
+    for case in PAPER_CASES:
+        problem = load_case(case)
+        exact = solve(problem, starts=starts)
+        row: dict = {"case": case, "exact_t_f": exact.t_f}
+        for mode in MODES:
+            traj = planner.plan(problem, mode)
+            row[mode] = {
+                "t_f": traj.t_f,
+                "gap_pct": 100 * (traj.t_f / exact.t_f - 1),
+                "verified": is_feasible(verify(problem, traj), traj),
+                "answered_by": traj.plan.answered_by if traj.plan else traj.method,
+                "source": traj.plan.source if traj.plan else None,
+            }
+        rows.append(row)
+    return rows
 
 
 if __name__ == "__main__":

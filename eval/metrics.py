@@ -140,11 +140,17 @@ def worst_tasks(rows: Sequence[dict], method: str, k: int = TAIL_ROWS) -> list[d
 
 
 def answer_source(doc: dict) -> str | None:
-    """Who answered, from a trajectory file's JSON object; None if it is no planner answer."""
+    """Who answered, from a trajectory file's JSON object; None if it is no planner answer.
+
+    A candidate's answer names the hypothesis it came from where the file says
+    (``candidate:network:0``, ``candidate:straight``, ...)."""
     if not isinstance(doc, dict):
         return None
     if doc.get("answered_by") is not None:
-        return str(doc["answered_by"])
+        who = str(doc["answered_by"])
+        if who == "candidate" and doc.get("source"):
+            return f"candidate:{doc['source']}"
+        return who
     if "fallback" not in doc:
         return None  # not written by the planner (another method, a crash's failure)
     if doc["fallback"]:

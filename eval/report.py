@@ -523,7 +523,9 @@ def _sources_section(out: Path, rows: Sequence[dict], methods: Sequence[str]) ->
             _table(
                 ["answered by", "tasks", "%"],
                 cells,
-                f"{n} tasks of `{m}` (the trajectory files' `answered_by`; `none`: no answer, "
+                f"{n} tasks of `{m}` (the trajectory files' `answered_by`, and for a candidate "
+                "the hypothesis it came from, `source`: `network:K` the network's head K by "
+                "score, `straight` the joint-space line; `none`: no answer, "
                 "a crash included).",
             )
         )

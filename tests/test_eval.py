@@ -414,6 +414,8 @@ def test_tail_and_answer_sources_from_synthetic_rows(tmp_path):
     assert SOURCES == ANSWERED_BY
     old = {"fallback": False, "method": "refined"}
     assert answer_source({**old, "answered_by": "rescue"}) == "rescue"
+    won = {**old, "answered_by": "candidate", "source": "straight"}
+    assert answer_source(won) == "candidate:straight"
     assert answer_source(old) == "candidate"
     assert answer_source({**old, "rescued": {"stages": {}}}) == "rescue"
     assert answer_source({"fallback": False, "method": "certificate"}) == "certificate"

@@ -283,3 +283,44 @@ def test_a_plan_call_keeps_its_time_budget():
         assert verify(crawl, traj).feasible and traj.t_f > 1e4
     else:
         assert traj.plan.answered_by == "fallback" and "budget" in traj.message
+
+
+def test_every_head_and_the_free_line_are_hypotheses_and_the_record_names_the_winner():
+    """A 3-head network built on the shipped model's trunk: its heads, best-scored first,
+    and the straight line where it is free are planned; the answer says which won."""
+    from armtraj.models.checkpoint import LoadedModel
+    from armtraj.models.network import NetConfig, TrajectoryNet
+
+    shipped = load_model(shipped_model_path())
+    cfg = shipped.net.cfg
+    net = TrajectoryNet(NetConfig(**{**cfg.to_dict(), "heads": 3})).eval()
+    torch.manual_seed(0)
+    with torch.no_grad():  # shared layers and the normalisation from the shipped model
+        own = net.state_dict()
+        for k, v in shipped.net.state_dict().items():
+            if own[k].shape == v.shape:
+                own[k].copy_(v)
+    model = LoadedModel(net, shipped.param, {})
+    planner = Planner(model, PlannerConfig(fallback=False))
+    free = Problem.from_dict(
+        {"schema": "armtraj.problem/1", "arm": "hera", "start": [2.356, 0.0], "goal": [1.5, 0.4]}
+    )
+    heads = planner.predict_heads([free])[0]
+    assert len(heads) == 3
+    sources = [h.source for h in planner._hypotheses(free, heads)]
+    assert sources == ["network:0", "network:1", "network:2", "straight"]
+    traj = planner.plan(free, "project")
+    assert traj.plan.hypotheses == 4 and traj.plan.source in sources
+    saved = traj.to_dict()
+    assert saved["source"] == traj.plan.source and saved["hypotheses"] == 4
+    if traj.status == "ok":
+        assert verify(free, traj).feasible
+    # one head, no line: one hypothesis, as before
+    single = Planner(model, PlannerConfig(fallback=False, heads=1, straight=False))
+    assert [h.source for h in single._hypotheses(free, single.predict_heads([free])[0])] == [
+        "network:0"
+    ]
+    # a line blocked by a circle on the tool's way is no hypothesis
+    blocked = replace(free, circles=((-0.113, 0.235, 0.02),))
+    hyps = planner._hypotheses(blocked, planner.predict_heads([blocked])[0])
+    assert [h.source for h in hyps] == ["network:0", "network:1", "network:2"]

@@ -137,3 +137,21 @@ def test_clearing_pushes_a_path_out_of_a_circle_it_cuts_and_leaves_a_clear_one_a
     np.testing.assert_array_equal(
         clear_path(path, problem.arm, far, problem.clearance, cfg).c, path.c
     )
+
+
+def test_clearing_the_optimal_path_keeps_its_time():
+    """Paper case 2's optimum grazes its circle at the clearance, and a spline fit shaves a
+    fraction of a millimetre off that: clearing it back (here with no tolerance, so that it
+    must move the path) may not turn this into a detour the retiming slows down for. The old
+    clearing (least change at every violated sample, 2 mm beyond the clearance) cost +30%."""
+    problem = load_case(2)
+    exact = solve(problem, starts=4)
+    cfg = PathConfig(clear_tolerance=0.0)
+    path = fit_path(_guess(exact), cfg)
+    s = np.linspace(0, 1, cfg.clear_samples)
+    assert circle_gaps(problem.arm, path(s), problem.circles_array).min() < problem.clearance
+    cleared = clear_path(path, problem.arm, problem.circles_array, problem.clearance, cfg)
+    after = circle_gaps(problem.arm, cleared(s), problem.circles_array).min()
+    assert after >= problem.clearance - 1e-5
+    retimed = Retimer(problem.arm).retime(problem, cleared, exact.n_intervals)
+    assert retimed is not None and retimed.t_f <= 1.03 * exact.t_f

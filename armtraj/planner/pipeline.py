@@ -2,25 +2,31 @@
 
 ``plan(problem, mode)``:
 
-1. **predict**: the network maps the task to a trajectory on the OCP grid (one forward pass).
-2. **raw** returns the prediction as it is (the network's own trajectory, t_f and torques).
-   **project** keeps the prediction's path and makes the rest exact: a smooth spline is fitted
-   to the predicted path, retimed time-optimally within the torque, speed and tool-speed
-   limits (`armtraj.retime`), then made dynamically exact by a Gauss-Newton projection
-   (minimum-norm steps onto the collocation equations and boundary conditions, t_f fixed),
-   with t_f stretched where the check finds the speed above its limit between knots.
+1. **predict**: the network maps the task to trajectories on the OCP grid, one per head (one
+   forward pass; heads ordered by the network's own score).
+2. **raw** returns the best-scored head's prediction as it is (its t_f and torques).
+   **project** plans several *hypotheses* (paths) and keeps the first that passes: every
+   network head, the straight joint-space line where it is free, optionally the shortest
+   paths of a joint-space grid. Each path is fitted with a smooth spline, bent out of the
+   circles it cuts (`armtraj.planner.path`) and retimed time-optimally within the torque,
+   speed and tool-speed limits (`armtraj.planner.retime`); then, in order of retimed t_f,
+   made dynamically exact by a Gauss-Newton projection (minimum-norm steps onto the
+   collocation equations and boundary conditions, t_f fixed, stretched where the check finds
+   the speed above its limit between knots) and checked, until one passes.
    **refine** warm-starts the exact OCP (a solver built once per structure and reused) from
-   the projected trajectory and runs at most ``refine_iterations`` IPOPT iterations.
-3. **check**: the fast checker (`armtraj.fastcheck`), stricter than the reference verifier.
-4. **fall back**: when the candidate fails the check, a free-space certificate
-   (`armtraj.certify`, 2-link arms, milliseconds) first tries to prove that no collision-free
-   path exists (``status: infeasible``, ``method: certificate``); otherwise one more
-   candidate is planned from the shortest path of a coarse joint-space grid (``extra["rescued"]``),
-   and if that fails too the exact multi-start solution replaces the candidate
+   that projection and runs at most ``refine_iterations`` IPOPT iterations.
+3. **check**: the fast checker (`armtraj.check.fastcheck`), stricter than the reference
+   verifier.
+4. **fall back**: when no hypothesis passes the check, a free-space certificate
+   (`armtraj.check.certificate`, 2-link arms, milliseconds) first tries to prove that no
+   collision-free path exists (``status: infeasible``, ``method: certificate``); otherwise one
+   more candidate is planned from the shortest path of a coarse joint-space grid (the
+   rescue), and if that fails too the exact multi-start solution replaces the candidate
    (``method: fallback-exact``), itself verified.
 
-Every returned trajectory records its stages' wall times in ``extra["stages"]`` and whether
-the fallback was used in ``extra["fallback"]``.
+Every returned trajectory carries a `PlanRecord` (``plan``): its stages' wall times, who
+answered, how many hypotheses were retimed and candidates checked, and which hypothesis won
+(``source``: ``network:K``, ``straight``, ``grid`` or ``rescue``).
 """
 
 from __future__ import annotations
