@@ -85,7 +85,7 @@ class PlannerConfig:
 
     refine_iterations: int = 40  #: IPOPT iteration cap in refine mode
     project_iterations: int = 8  #: Gauss-Newton steps in projection (fewer once converged)
-    project_stretch: float = 1.003  #: t_f stretch before projection: margin on speed limits
+    project_stretch: float = 1.001  #: t_f stretch before projection: margin on speed limits
     fallback_starts: int = 4  #: multi-start count of the exact fallback
     fallback: bool = True  #: fall back to the exact solver when the check fails
     #: before falling back, try to prove the task infeasible (None: never)

@@ -38,7 +38,7 @@ class RetimeConfig:
 
     grid: int = 100  #: path grid intervals
     torque_margin: float = 0.005  #: fraction of the torque limits kept in reserve
-    speed_margin: float = 0.002  #: fraction of the speed limits kept in reserve
+    speed_margin: float = 0.001  #: fraction of the speed limits kept in reserve
 
     def __post_init__(self) -> None:
         if self.grid < 2:
