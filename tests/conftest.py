@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -21,3 +26,33 @@ WALLED = {
 def walled() -> dict:
     """A task whose goal no collision-free path reaches (as a problem dict)."""
     return dict(WALLED)
+
+
+def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``armtraj ARGS`` in a fresh interpreter, output captured."""
+    return subprocess.run(
+        [sys.executable, "-m", "armtraj.cli", *args], cwd=cwd, capture_output=True, text=True
+    )
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Callable[[int, int], Path]:
+    """``make(n, shard_size)``: hera-reach tasks 0..n-1 of seed 5 solved by the real datagen
+    job (one start), made once per session for each size."""
+    made: dict[tuple[int, int], Path] = {}
+
+    def make(n: int, shard_size: int) -> Path:
+        if (n, shard_size) not in made:
+            root = tmp_path_factory.mktemp("data")
+            out = root / "tiny"
+            res = run_cli(
+                *("datagen", "--distribution", "hera-reach", "--n", str(n), "--seed", "5"),
+                *("--out", str(out), "--workers", "1", "--starts", "1"),
+                *("--shard-size", str(shard_size)),
+                cwd=root,
+            )
+            assert res.returncode == 0, res.stderr
+            made[n, shard_size] = out
+        return made[n, shard_size]
+
+    return make

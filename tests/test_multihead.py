@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import run_cli
 
 from armtraj.datagen.dataset import load_arrays
 from armtraj.models.checkpoint import load_model
@@ -26,37 +25,13 @@ pytestmark = pytest.mark.timeout(300)
 NEW_FIELDS = ("heads", "wta_relax", "score_weight")
 
 
-def armtraj(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "armtraj.cli", *args], cwd=cwd, capture_output=True, text=True
-    )
+armtraj = run_cli
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
+def dataset(tiny_dataset) -> Path:
     """8 hera-reach tasks solved by the real datagen job (indices 3 and 5 are validation)."""
-    root = tmp_path_factory.mktemp("data")
-    out = root / "tiny"
-    res = armtraj(
-        "datagen",
-        "--distribution",
-        "hera-reach",
-        "--n",
-        "8",
-        "--seed",
-        "5",
-        "--out",
-        str(out),
-        "--workers",
-        "1",
-        "--starts",
-        "1",
-        "--shard-size",
-        "4",
-        cwd=root,
-    )
-    assert res.returncode == 0, res.stderr
-    return out
+    return tiny_dataset(8, 4)
 
 
 def _inputs(B: int, n: int = 2, C: int = 3, seed: int = 0):

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import run_cli
 
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
@@ -23,37 +22,13 @@ from armtraj.trajectory import Trajectory
 pytestmark = pytest.mark.timeout(900)
 
 
-def armtraj(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "armtraj.cli", *args], cwd=cwd, capture_output=True, text=True
-    )
+armtraj = run_cli
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
+def dataset(tiny_dataset) -> Path:
     """24 hera-reach tasks solved by the real datagen job."""
-    root = tmp_path_factory.mktemp("data")
-    out = root / "tiny"
-    res = armtraj(
-        "datagen",
-        "--distribution",
-        "hera-reach",
-        "--n",
-        "24",
-        "--seed",
-        "5",
-        "--out",
-        str(out),
-        "--workers",
-        "1",
-        "--starts",
-        "1",
-        "--shard-size",
-        "8",
-        cwd=root,
-    )
-    assert res.returncode == 0, res.stderr
-    return out
+    return tiny_dataset(24, 8)
 
 
 @pytest.fixture(scope="module")
