@@ -377,7 +377,10 @@ def test_report_counts_which_source_answered(evaluated):
         for r in rows:
             if r["method"] == m:
                 doc = json.loads((out / "trajectories" / m / f"{r['task']}.json").read_text())
-                expect[doc["answered_by"]] = expect.get(doc["answered_by"], 0) + 1
+                who = doc["answered_by"]
+                if who == "candidate" and doc.get("source"):  # with the hypothesis it came from
+                    who = f"candidate:{doc['source']}"
+                expect[who] = expect.get(who, 0) + 1
         assert {k: v for k, v in counts.items() if v} == expect
         for c in table:
             assert float(c[2]) == pytest.approx(100 * int(c[1]) / len(TASK_INDICES), abs=0.05)
