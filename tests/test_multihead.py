@@ -30,8 +30,8 @@ armtraj = run_cli
 
 @pytest.fixture(scope="module")
 def dataset(tiny_dataset) -> Path:
-    """8 hera-reach tasks solved by the real datagen job (indices 3 and 5 are validation)."""
-    return tiny_dataset(8, 4)
+    """The planner tests' 24 hera-reach tasks, solved once per session by the real datagen job."""
+    return tiny_dataset(24, 8)
 
 
 def _inputs(B: int, n: int = 2, C: int = 3, seed: int = 0):
