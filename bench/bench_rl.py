@@ -21,7 +21,7 @@ import numpy as np
 from armtraj.check.feasible import is_feasible
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
-from armtraj.envs.baselines import EnvConfig, Policy, load_policy, rollout
+from armtraj.envs.baselines import load_policy, pd_policy, rollout
 from armtraj.io import append_jsonl, dumps, read_jsonl, write_json
 from armtraj.ocp.exact import solve
 
@@ -54,24 +54,6 @@ def _exact_rows(dist, name: str, seed: int, n: int, starts: int, cache: Path) ->
     return rows
 
 
-class PDReference:
-    """Hand-written PD law for the acceleration action mode, blind to circles: a yardstick.
-
-    Asks for the speed ``gain * error / dt`` (capped at 90% of the limit) and the acceleration
-    that reaches it in one step, reading ``goal - q`` and ``qd / v_limit`` from the observation.
-    """
-
-    def __init__(self, velocity_limit: np.ndarray, dt: float, gain: float = 0.5):
-        self.v, self.dt, self.gain = np.asarray(velocity_limit), dt, gain
-
-    def predict(self, obs: np.ndarray, deterministic: bool = True):
-        """The action for ``obs`` and no state, as an SB3 model's ``predict`` returns."""
-        n = len(self.v)
-        error, speed = obs[3 * n : 4 * n], obs[n : 2 * n]
-        wanted = np.clip(self.gain * error / self.dt / self.v, -0.9, 0.9)
-        return np.clip(wanted - speed, -1.0, 1.0).astype(np.float32), None
-
-
 def main() -> None:
     """Solve (or reuse) the exact results, roll the policy out, print and write the report."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -96,17 +78,13 @@ def main() -> None:
     if not args.model:
         parser.error("--model is required unless --exact-only")
 
-    if args.model == "pd":
-        env = EnvConfig(action_mode="acceleration")
-        arm = dist.sample(args.seed, 0).arm
-        policy = Policy(PDReference(np.asarray(arm.velocity_limit), env.dt), env, "pd-reference")
-    else:
-        policy = load_policy(args.model)
+    pd = args.model == "pd"
+    policy = None if pd else load_policy(args.model)
     rows = []
     for i in range(args.n):
         problem = dist.sample(args.seed, i)
         began = time.perf_counter()
-        traj = rollout(policy, problem)
+        traj = rollout(pd_policy(problem) if pd else policy, problem)
         wall = time.perf_counter() - began
         report = verify(problem, traj)
         rows.append(
@@ -130,7 +108,7 @@ def main() -> None:
     ratios = [r["t_f"] / r["exact_t_f"] for r in both]
     inference = np.array([r["inference_s"] for r in rows])
     summary = {
-        "model": policy.source,
+        "model": "pd" if pd else policy.source,
         "distribution": dist.name,
         "seed": args.seed,
         "n": args.n,

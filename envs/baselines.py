@@ -361,6 +361,31 @@ def load_policy(path: str | Path) -> Policy:
     return Policy(model=model, env=EnvConfig(**cfg["env"]), source=str(path))
 
 
+class PDLaw:
+    """Hand-written PD law for the acceleration action mode, blind to circles: a yardstick.
+
+    Asks for the speed ``gain * error / dt`` (capped at 90% of the limit) and the acceleration
+    that reaches it in one step, reading ``goal - q`` and ``qd / v_limit`` from the observation.
+    """
+
+    def __init__(self, velocity_limit: np.ndarray, dt: float, gain: float = 0.5):
+        self.v, self.dt, self.gain = np.asarray(velocity_limit, float), dt, gain
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        """The action for ``obs`` and no state, as an SB3 model's ``predict`` returns."""
+        n = len(self.v)
+        error, speed = obs[3 * n : 4 * n], obs[n : 2 * n]
+        wanted = np.clip(self.gain * error / self.dt / self.v, -0.9, 0.9)
+        return np.clip(wanted - speed, -1.0, 1.0).astype(np.float32), None
+
+
+def pd_policy(problem: Problem) -> Policy:
+    """The PD law (`PDLaw`) as a policy for ``problem``'s arm, in the env's acceleration mode:
+    the method ``pd`` of `armtraj eval` and `armtraj rl eval --model pd`."""
+    env = EnvConfig(action_mode="acceleration")
+    return Policy(PDLaw(np.asarray(problem.arm.velocity_limit), env.dt), env, "pd")
+
+
 def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> Trajectory:
     """Run the policy deterministically on one task: the executed torques as a Trajectory.
 

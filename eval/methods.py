@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from armtraj.envs.baselines import rollout
+from armtraj.envs.baselines import pd_policy, rollout
 from armtraj.ocp.exact import solve
 from armtraj.planner.pipeline import PlannerConfig, load_planner
 from armtraj.problem import Problem
@@ -74,6 +74,10 @@ def _rl(options: MethodOptions) -> Runner:
     return lambda problem: rollout(run_dir, problem)
 
 
+def _pd(options: MethodOptions) -> Runner:
+    return lambda problem: rollout(pd_policy(problem), problem)
+
+
 #: Built-in methods, in report order. Adding a method to the evaluation is one entry here.
 BUILTIN: dict[str, Factory] = {
     "exact": _exact,
@@ -82,10 +86,17 @@ BUILTIN: dict[str, Factory] = {
     "project": _planner("project"),
     "refine": _planner("refine"),
     "rl": _rl,
+    "pd": _pd,
 }
 
 #: Libraries a built-in method needs, checked before anything runs (clear error, no traceback).
-_REQUIRES = {"raw": "torch", "project": "torch", "refine": "torch", "rl": "stable_baselines3"}
+_REQUIRES = {
+    "raw": "torch",
+    "project": "torch",
+    "refine": "torch",
+    "rl": "stable_baselines3",
+    "pd": "gymnasium",
+}
 
 #: The method whose t_f is the reference in the report, when it was run.
 REFERENCE = "exact-multistart"

@@ -182,3 +182,31 @@ def test_bad_input_is_one_line_exit_2(tmp_path, args):
     res = _armtraj(*args, cwd=tmp_path)
     assert res.returncode == 2, res.stderr
     assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_the_pd_law_is_a_method_of_rl_eval_and_of_the_evaluation(tmp_path):
+    """`rl eval --model pd` rolls the hand-written PD law out; every rollout it calls ok the
+    verifier passes, and on obstacle-free tasks it reaches the goal; `pd` is an eval method."""
+    from armtraj.eval.methods import BUILTIN, MethodOptions
+
+    free = {
+        "schema": "armtraj.problem/1",
+        "arm": "hera",
+        "start": [2.356, 0.0],
+        "goal": [1.2, 0.5],
+        "body": None,
+    }
+    (tmp_path / "tasks").mkdir()
+    (tmp_path / "tasks" / "free.json").write_text(json.dumps(free))
+    res = _armtraj(
+        *("rl", "eval", "--model", "pd", "--problems", "tasks", "--out", "out"), cwd=tmp_path
+    )
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["model"] == "pd" and summary["verified_feasible_rate"] == 1.0
+    assert summary["env_verifier_disagreements"] == 0
+    traj = Trajectory.load(tmp_path / "out" / "free.json")
+    assert traj.status == "ok" and verify(Problem.from_dict(free), traj).feasible
+    run = BUILTIN["pd"](MethodOptions())
+    again = run(Problem.from_dict(free))
+    assert again.status == "ok" and again.t_f == pytest.approx(traj.t_f)

@@ -13,7 +13,7 @@ from tqdm import tqdm
 from armtraj.check.feasible import is_feasible, verified
 from armtraj.cli.common import EXIT_INFEASIBLE, EXIT_OK, print_json
 from armtraj.datagen.distributions import get_distribution
-from armtraj.envs.baselines import load_policy, resolve_config, rollout, train
+from armtraj.envs.baselines import load_policy, pd_policy, resolve_config, rollout, train
 from armtraj.errors import InputError
 from armtraj.io import write_json
 from armtraj.problem import Problem
@@ -42,7 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_train)
 
     p = rl_sub.add_parser("eval", help="roll a trained policy out on tasks; writes trajectories")
-    p.add_argument("--model", required=True, help="run folder (or a model zip inside one)")
+    p.add_argument(
+        "--model",
+        required=True,
+        help="run folder (or a model zip inside one), or `pd` for the hand-written PD law",
+    )
     p.add_argument(
         "--problems",
         required=True,
@@ -88,12 +92,13 @@ def _load_tasks(spec: str, n: int, seed: int) -> list[tuple[str, Problem]]:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    policy = load_policy(args.model)
+    pd = args.model == "pd"
+    policy = None if pd else load_policy(args.model)
     tasks = _load_tasks(args.problems, args.n, args.seed)
     out = Path(args.out)
     rows = []
     for name, problem in tqdm(tasks, unit="task", mininterval=5.0):
-        traj = rollout(policy, problem)
+        traj = rollout(pd_policy(problem) if pd else policy, problem)
         traj, report = verified(problem, traj)
         traj.save(out / f"{name}.json")
         if not Path(args.problems).is_dir():  # drawn here: write them beside their rollouts
@@ -112,7 +117,7 @@ def _eval(args: argparse.Namespace) -> int:
         )
     feasible = [r for r in rows if r["feasible"]]
     summary = {
-        "model": policy.source,
+        "model": "pd" if pd else policy.source,
         "problems": args.problems,
         "n": len(rows),
         "env_success_rate": float(np.mean([r["status"] == "ok" for r in rows])),
