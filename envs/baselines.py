@@ -20,6 +20,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from armtraj.check.tolerances import LADDER, LADDER_QD_PER_Q
 from armtraj.datagen.distributions import get_distribution
 from armtraj.envs import ENV_ID
 from armtraj.envs.arm_reach import ACTION_MODES, RewardConfig
@@ -33,6 +34,10 @@ from armtraj.trajectory import Trajectory
 ALGOS = ("sac", "td3", "ppo")
 #: File names inside a run folder.
 CONFIG_FILE, FINAL_MODEL, BEST_MODEL = "config.yaml", "model.zip", "best_model.zip"
+#: The name `load_policy` reads as the policy shipped in the package (`shipped_policy_dir`).
+SHIPPED = "shipped"
+#: Base controllers a policy's action can be a residual on (None: the action is the command).
+BASES = (None, "pd")
 
 
 @dataclass(frozen=True)
@@ -45,6 +50,8 @@ class EnvConfig:
     max_episode_steps: int = 200  #: truncation horizon (steps)
     reward: dict[str, float] = field(default_factory=dict)  #: RewardConfig fields
     action_mode: str = "torque"  #: "torque" or "acceleration" (see ArmReachEnv)
+    base: str | None = None  #: "pd": the action is a residual on `PDLaw` (`ResidualOnPD`)
+    residual_scale: float = 0.5  #: the residual's range, in acceleration-action units
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.dt) and self.dt > 0):
@@ -57,6 +64,12 @@ class EnvConfig:
             RewardConfig(**self.reward)
         except (TypeError, ValueError) as err:
             raise InputError(f"env.reward: {err}") from None
+        if self.base not in BASES:
+            raise InputError(f"env.base: expected one of {BASES}, got {self.base!r}")
+        if self.base == "pd" and self.action_mode != "acceleration":
+            raise InputError("env.base: the PD law commands accelerations (action_mode)")
+        if not (math.isfinite(self.residual_scale) and self.residual_scale > 0):
+            raise InputError(f"env.residual_scale: must be positive, got {self.residual_scale}")
 
     def make_kwargs(self, distribution: str) -> dict[str, Any]:
         """Keyword arguments for ``gymnasium.make``."""
@@ -70,6 +83,11 @@ class EnvConfig:
             "horizon_steps": self.max_episode_steps,
             "max_episode_steps": self.max_episode_steps,
         }
+
+    def make(self, distribution: str = "hera-reach") -> gym.Env:
+        """The env a policy of this run acts in: `ArmReach-v0`, wrapped in its base if any."""
+        env = gym.make(ENV_ID, **self.make_kwargs(distribution))
+        return env if self.base is None else ResidualOnPD(env, self.residual_scale)
 
 
 @dataclass(frozen=True)
@@ -259,19 +277,10 @@ def train(
 
     torch.set_num_threads(train_cfg.torch_threads)
     set_random_seed(seed)
-    kwargs = env_cfg.make_kwargs(distribution)
-    max_steps = kwargs.pop("max_episode_steps")
-    venv = make_vec_env(
-        ENV_ID,
-        n_envs=train_cfg.n_envs,
-        seed=seed,
-        env_kwargs={**kwargs, "max_episode_steps": max_steps},
-    )
+    venv = make_vec_env(lambda: env_cfg.make(distribution), n_envs=train_cfg.n_envs, seed=seed)
     eval_problems = dist.samples(train_cfg.eval_seed, train_cfg.eval_episodes)
     eval_env = make_vec_env(
-        lambda: FixedTasks(gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs), eval_problems),
-        n_envs=1,
-        seed=seed + 1,
+        lambda: FixedTasks(env_cfg.make(distribution), eval_problems), n_envs=1, seed=seed + 1
     )
     cls = _algo_class(algo)
     latest = _latest_checkpoint(run) if resume else None
@@ -284,6 +293,8 @@ def train(
         done = 0
         algo_kwargs = _algo_kwargs(algo, cfg[algo], venv.action_space.shape[0])
         model = cls(env=venv, seed=seed, verbose=0, **algo_kwargs)
+        if env_cfg.base is not None:
+            _start_at_base(model)
     callbacks = CallbackList(
         [
             EvalCallback(
@@ -328,6 +339,22 @@ def train(
     return summary
 
 
+def _start_at_base(model) -> None:
+    """Zero the actor's output layer, so the untrained deterministic policy is the base law.
+
+    The learning curve then starts at the base controller's score instead of at a random
+    residual's; SAC still explores around it through its (unchanged) standard deviation.
+    """
+    import torch  # heavy: torch
+
+    actors = [model.actor] + ([model.actor_target] if hasattr(model, "actor_target") else [])
+    for actor in actors:
+        layers = [m for m in actor.mu.modules() if isinstance(m, torch.nn.Linear)]
+        with torch.no_grad():
+            layers[-1].weight.zero_()
+            layers[-1].bias.zero_()
+
+
 # ---------------------------------------------------------------------------- rollouts
 
 
@@ -340,9 +367,15 @@ class Policy:
     source: str = ""  #: where it was loaded from
 
 
+def shipped_policy_dir() -> Path:
+    """The RL policy shipped in the package: a run folder (config, model, card)."""
+    return Path(str(files("armtraj").joinpath("shipped", "rl")))
+
+
 def load_policy(path: str | Path) -> Policy:
-    """Load a run folder (best model if present, else final) or one of its zip files."""
-    path = Path(path)
+    """Load a run folder (best model if present, else final), one of its zip files, or
+    ``"shipped"``: the policy shipped in the package."""
+    path = shipped_policy_dir() if str(path) == SHIPPED else Path(path)
     run = path if path.is_dir() else path.parent
     if run.name == "checkpoints":
         run = run.parent
@@ -379,11 +412,110 @@ class PDLaw:
         return np.clip(wanted - speed, -1.0, 1.0).astype(np.float32), None
 
 
+class ResidualOnPD(gym.Wrapper):
+    """Residual RL: the agent's action corrects the PD law's instead of replacing it.
+
+    The command sent to `ArmReach-v0` (acceleration mode) is
+    ``pd(obs) + residual_scale * gate * action``, then held inside a speed governor: the
+    speed it asks for (``qd / v_limit + command``) stays within +-``speed_cap``. The gate
+    ``min(1, max|goal - q| / gate_distance)`` fades the residual out over the last few
+    centiradians, so the final stop to DESIGN.md's 1e-3 rad is the PD law's. With a zero
+    action the wrapper is the PD law exactly (the governor never binds on it: the law asks
+    for at most 90% of the limit), which is where training starts (`_start_at_base`). The env
+    and its checks are unchanged: the agent still fails on any collision or speed violation.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        residual_scale: float = 0.5,
+        gate_distance: float = 0.05,
+        speed_cap: float = 0.99,
+    ):
+        super().__init__(env)
+        self.residual_scale, self.gate_distance, self.speed_cap = (
+            residual_scale,
+            gate_distance,
+            speed_cap,
+        )
+        self._obs: np.ndarray | None = None
+
+    def command(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """The acceleration command for the agent's ``action`` in ``obs``."""
+        arm = self.env.unwrapped.problem.arm
+        n = arm.n
+        base, _ = PDLaw(np.asarray(arm.velocity_limit), self.env.unwrapped.dt).predict(obs)
+        gate = min(1.0, float(np.max(np.abs(obs[3 * n : 4 * n]))) / self.gate_distance)
+        cmd = base + self.residual_scale * gate * np.clip(np.asarray(action, float), -1, 1)
+        speed = obs[n : 2 * n]
+        return np.clip(np.clip(cmd, -self.speed_cap - speed, self.speed_cap - speed), -1, 1)
+
+    def reset(self, **kwargs):
+        """Reset the env and remember the observation the next command is computed from."""
+        obs, info = self.env.reset(**kwargs)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        """Step the env with the PD law's command plus the gated residual."""
+        if self._obs is None:
+            raise RuntimeError("ResidualOnPD.step: call reset() first")
+        obs, reward, terminated, truncated, info = self.env.step(
+            self.command(self._obs, action).astype(np.float32)
+        )
+        self._obs = obs
+        return obs, reward, terminated, truncated, info
+
+
 def pd_policy(problem: Problem) -> Policy:
     """The PD law (`PDLaw`) as a policy for ``problem``'s arm, in the env's acceleration mode:
     the method ``pd`` of `armtraj eval` and `armtraj rl eval --model pd`."""
     env = EnvConfig(action_mode="acceleration")
     return Policy(PDLaw(np.asarray(problem.arm.velocity_limit), env.dt), env, "pd")
+
+
+def ladder_times(q: np.ndarray, qd: np.ndarray, goal: np.ndarray, dt: float) -> dict[str, float]:
+    """The first time (s) each rung of the tolerance ladder is met along a rollout's states.
+
+    ``q``, ``qd`` are the states after each step, up to the last valid one (a state reached
+    through a violation must not be passed in); a rung never met is absent. Keys are the
+    rungs' goal tolerances as written by ``format(tol, "g")`` (``"0.1"``, ``"0.01"``, ...).
+    """
+    err = np.max(np.abs(q - goal), axis=1)
+    speed = np.max(np.abs(qd), axis=1)
+    times = {}
+    for tol in LADDER:
+        inside = np.flatnonzero((err <= tol) & (speed <= tol * LADDER_QD_PER_Q))
+        if len(inside):
+            times[format(tol, "g")] = float(inside[0] * dt)
+    return times
+
+
+def ladder_summary(ladders: list[dict[str, float]], exact_t_f: list[float | None]) -> list[dict]:
+    """Per rung of the ladder: how many rollouts met it, and their time over the exact optimum.
+
+    ``ladders`` are the rollouts' ``ladder_t``; ``exact_t_f`` the verified exact optimum of each
+    task (None where the exact solver found none). Rates are over the tasks with an optimum
+    (all tasks where none has one), times over the exact t_f over those that met the rung.
+    """
+    solvable = [i for i, t in enumerate(exact_t_f) if t is not None]
+    pool = solvable or list(range(len(ladders)))
+    out = []
+    for tol in LADDER:
+        key = format(tol, "g")
+        met = [i for i in pool if key in ladders[i]]
+        ratios = [ladders[i][key] / exact_t_f[i] for i in met if exact_t_f[i] is not None]
+        out.append(
+            {
+                "q_tol": tol,
+                "qd_tol": tol * LADDER_QD_PER_Q,
+                "reached": len(met),
+                "of": len(pool),
+                "rate": len(met) / len(pool) if pool else None,
+                "median_t_over_exact": float(np.median(ratios)) if ratios else None,
+            }
+        )
+    return out
 
 
 def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> Trajectory:
@@ -401,8 +533,7 @@ def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> T
         policy = policy_or_run_dir
     else:
         policy = Policy(model=policy_or_run_dir, env=EnvConfig())
-    kwargs = policy.env.make_kwargs("hera-reach")
-    env = gym.make(ENV_ID, **kwargs)
+    env = policy.env.make("hera-reach")
     began = time.perf_counter()
     obs, info = env.reset(seed=0, options={"problem": problem})
     n = problem.arm.n
@@ -421,6 +552,10 @@ def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> T
     wall = time.perf_counter() - began
     env.close()
     steps = len(taus)
+    valid = len(qs) - (outcome not in ("running", "success"))  # a failure's state is not
+    ladder = ladder_times(
+        np.asarray(qs[:valid]), np.asarray(qds[:valid]), np.asarray(problem.goal), policy.env.dt
+    )
     if outcome == "success":
         status, message = "ok", f"reached the goal in {steps} steps"
     elif truncated and outcome == "running":
@@ -441,6 +576,8 @@ def rollout(policy_or_run_dir: Policy | Any | str | Path, problem: Problem) -> T
             "message": message,
             "outcome": "timeout" if truncated and outcome == "running" else outcome,
             "policy": policy.source,
+            "base_controller": policy.env.base,
+            "ladder_t": ladder,
             "inference_time_per_step_s": float(np.median(infer)),
             "wall_time_per_step_s": wall / max(steps, 1),
         }

@@ -19,7 +19,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from armtraj.envs.baselines import pd_policy, rollout
+from armtraj.envs.baselines import (
+    CONFIG_FILE,
+    SHIPPED,
+    load_policy,
+    pd_policy,
+    rollout,
+    shipped_policy_dir,
+)
 from armtraj.ocp.exact import solve
 from armtraj.planner.pipeline import PlannerConfig, load_planner
 from armtraj.problem import Problem
@@ -37,7 +44,7 @@ class MethodOptions:
 
     starts: int = 8  #: multi-start count of ``exact-multistart`` (the reference)
     model: str | None = None  #: planner checkpoint (run folder or file); None = shipped model
-    rl_model: str | None = None  #: RL baseline run folder, needed by ``rl``
+    rl_model: str | None = None  #: RL baseline run folder for ``rl``; None = shipped policy
 
     def __post_init__(self) -> None:
         if self.starts < 1:
@@ -70,8 +77,8 @@ def _planner(mode: str) -> Factory:
 
 
 def _rl(options: MethodOptions) -> Runner:
-    run_dir = options.rl_model
-    return lambda problem: rollout(run_dir, problem)
+    policy = load_policy(options.rl_model or SHIPPED)  # once: the load is not the plan's time
+    return lambda problem: rollout(policy, problem)
 
 
 def _pd(options: MethodOptions) -> Runner:
@@ -161,10 +168,10 @@ def parse_methods(text: str) -> list[MethodSpec]:
 def check_available(spec: MethodSpec, options: MethodOptions) -> None:
     """Raise ValueError if the method cannot run here (missing module, missing model)."""
     if spec.target == "rl":
-        if options.rl_model is None:
-            raise ValueError("method rl: needs --rl-model RUN (an RL baseline run folder)")
-        if not Path(options.rl_model).exists():
+        if options.rl_model is not None and not Path(options.rl_model).exists():
             raise ValueError(f"--rl-model: {options.rl_model} does not exist")
+        if options.rl_model is None and not (shipped_policy_dir() / CONFIG_FILE).exists():
+            raise ValueError("method rl: this installation ships no RL policy; pass --rl-model")
     planner = spec.target in ("raw", "project", "refine")
     if planner and options.model is not None and not Path(options.model).exists():
         raise ValueError(f"--model: {options.model} does not exist")

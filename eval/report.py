@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from armtraj.envs.baselines import ladder_summary
 from armtraj.eval.methods import BASELINE, REFERENCE
 from armtraj.eval.metrics import (
     TAIL_ROWS,
@@ -75,6 +77,10 @@ def fmt_speedup(x: float | None) -> str:
 def fmt_gap(gap: float | None) -> str:
     """A gap (a fraction) as percent with 3 decimals."""
     return DASH if gap is None else f"{gap * 100:.3f}"
+
+
+def fmt_ratio(x: float | None) -> str:
+    return DASH if x is None else f"{x:.3f}"
 
 
 def fmt_s(seconds: float | None, digits: int = 4) -> str:
@@ -542,6 +548,54 @@ def _sources_section(out: Path, rows: Sequence[dict], methods: Sequence[str]) ->
     ]
 
 
+def _ladder_section(out: Path, rows: Sequence[dict], methods: Sequence[str]) -> list[Block]:
+    """Per rollout method (`rl`, `pd`): success at each rung of the tolerance ladder."""
+    ref = REFERENCE if REFERENCE in methods else None
+    reference: dict[str, float] = {}
+    for r in rows:
+        if (ref is None or r["method"] == ref) and r.get("feasible") and r.get("t_f") is not None:
+            reference[r["task"]] = min(reference.get(r["task"], math.inf), r["t_f"])
+    cells = []
+    for m in methods:
+        ladders, exact = [], []
+        for r in rows:
+            if r["method"] != m:
+                continue
+            try:
+                doc = json.loads(trajectory_path(out, m, r["task"]).read_text())
+            except (OSError, ValueError):
+                doc = {}
+            ladders.append(doc.get("ladder_t") if isinstance(doc, dict) else None)
+            exact.append(reference.get(r["task"]))
+        if not ladders or all(x is None for x in ladders):
+            continue
+        ladder = ladder_summary([x or {} for x in ladders], exact)
+        cells += [
+            [
+                m,
+                f"{rung['q_tol']:g} rad, {rung['qd_tol']:g} rad/s",
+                f"{rung['reached']} / {rung['of']}",
+                "n/a"
+                if rung["median_t_over_exact"] is None
+                else f"{rung['median_t_over_exact']:.3f}",
+            ]
+            for rung in ladder
+        ]
+    if not cells:
+        return []
+    against = f"`{ref}`" if ref else "the best verified t_f of any method"
+    return [
+        Block("h2", "Rollouts at a ladder of goal tolerances"),
+        _table(
+            ["method", "goal tolerance", "reached", "median time / optimum"],
+            cells,
+            "A rollout reaches a rung when it is first within the rung's goal tolerance and "
+            "speed tolerance without a violation before; the finest rung is DESIGN.md's. "
+            f"Counted over the tasks {against} solved; time over its t_f.",
+        ),
+    ]
+
+
 def _runs_section(runs: Sequence[dict], methods: Sequence[str]) -> list[Block]:
     rows = []
     for m in methods:
@@ -605,7 +659,7 @@ def _provenance_section(state: dict) -> list[Block]:
         [
             "method options",
             f"starts = {opts['starts']}, model = {opts['model'] or 'shipped'}, "
-            f"rl-model = {opts['rl_model'] or DASH}",
+            f"rl-model = {opts['rl_model'] or 'shipped'}",
         ],
         ["date (UTC)", last["date"]],
         ["code revision", last.get("git") or "unknown"],
@@ -680,6 +734,7 @@ def build_blocks(out: Path, rows: list[dict], state: dict, summary: list[dict]) 
         blocks += [Block("image", cap, path=str(p.relative_to(out))) for p, cap in figures]
         blocks += _tail_section(out, main, main_methods, plots)
         blocks += _sources_section(out, main, main_methods)
+        blocks += _ladder_section(out, main, main_methods)
         blocks.append(Block("h2", "Tasks drawn with every method's tool path"))
         for task in pick_path_tasks(main):
             p = plot_task_paths(out, task, main_methods, plots / f"paths-{task}.png")

@@ -22,7 +22,7 @@ from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
 
 #: Methods of the CI-sized evaluation (add planner modes here once they exist: one line).
-METHODS = "exact,exact-multistart,refine,raw"
+METHODS = "exact,exact-multistart,refine,raw,pd"
 #: Tasks of seed 0 of hera-reach that share one structure (one circle), so one OCP build each.
 TASK_INDICES = (0, 5, 9)
 
@@ -270,7 +270,7 @@ def test_an_interrupted_eval_resumes_without_redoing_pairs(tmp_path):
     ("args", "message"),
     [
         (["--methods", "exact,nonsense"], "unknown method 'nonsense'"),
-        (["--methods", "rl"], "needs --rl-model"),
+        (["--methods", "rl", "--rl-model", "nowhere"], "--rl-model: nowhere does not exist"),
         (["--methods", "exact", "--starts", "0"], "--starts"),
     ],
 )
@@ -384,6 +384,24 @@ def test_report_counts_which_source_answered(evaluated):
         assert {k: v for k, v in counts.items() if v} == expect
         for c in table:
             assert float(c[2]) == pytest.approx(100 * int(c[1]) / len(TASK_INDICES), abs=0.05)
+
+
+def test_report_scores_rollouts_at_the_tolerance_ladder(evaluated):
+    """The PD law's rollouts at each rung: the finest rung is DESIGN.md's box, so its count is
+    the verified-feasible count and its time ratio the rollouts' t_f over the reference's."""
+    out, _ = evaluated
+    rows = read_jsonl(out / "results.jsonl")
+    md = (out / "report.md").read_text()
+    table = _md_table(md, "## Rollouts at a ladder of goal tolerances")
+    assert [c[0] for c in table] == ["pd"] * 3  # the planner and the solver have no ladder
+    ref = {r["task"]: r["t_f"] for r in rows if r["method"] == "exact-multistart" and r["feasible"]}
+    pd = [r for r in rows if r["method"] == "pd" and r["task"] in ref]
+    reached = [int(c[2].split(" / ")[0]) for c in table]
+    assert reached == sorted(reached, reverse=True)  # a finer rung is met no more often
+    assert table[2][2] == f"{sum(r['feasible'] for r in pd)} / {len(pd)}"
+    ratios = [r["t_f"] / ref[r["task"]] for r in pd if r["feasible"]]
+    if ratios:
+        assert float(table[2][3]) == pytest.approx(np.median(ratios), abs=6e-4)
 
 
 def test_tail_and_answer_sources_from_synthetic_rows(tmp_path):

@@ -91,6 +91,8 @@ def test_sac_train_then_eval_writes_verifiable_trajectories(tmp_path):
         "9",
         "--out",
         str(out),
+        "--exact-starts",
+        "0",
         cwd=tmp_path,
     )
     assert res.returncode in (0, 1), res.stderr  # 1: no rollout was feasible (untrained)
@@ -199,14 +201,79 @@ def test_the_pd_law_is_a_method_of_rl_eval_and_of_the_evaluation(tmp_path):
     (tmp_path / "tasks").mkdir()
     (tmp_path / "tasks" / "free.json").write_text(json.dumps(free))
     res = _armtraj(
-        *("rl", "eval", "--model", "pd", "--problems", "tasks", "--out", "out"), cwd=tmp_path
+        *("rl", "eval", "--model", "pd", "--problems", "tasks", "--out", "out"),
+        *("--exact-starts", "1"),
+        cwd=tmp_path,
     )
     assert res.returncode == 0, res.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["model"] == "pd" and summary["verified_feasible_rate"] == 1.0
     assert summary["env_verifier_disagreements"] == 0
     traj = Trajectory.load(tmp_path / "out" / "free.json")
+    # The ladder: every rung met, in order, the finest one at the rollout's end; the exact
+    # optimum is faster than a PD law, and the summary's ratio is the rollout's own.
+    exact = summary["tasks"][0]["exact_t_f"]
+    assert 0 < exact < traj.t_f and summary["n_solvable"] == 1
+    assert summary["median_t_f_over_exact"] == pytest.approx(traj.t_f / exact)
+    rungs = summary["ladder"]
+    assert [r["q_tol"] for r in rungs] == [0.1, 0.01, 0.001]
+    assert {r["reached"] for r in rungs} == {1}
+    ratios = [r["median_t_over_exact"] for r in rungs]
+    assert ratios == sorted(ratios) and ratios[-1] == pytest.approx(traj.t_f / exact)
     assert traj.status == "ok" and verify(Problem.from_dict(free), traj).feasible
     run = BUILTIN["pd"](MethodOptions())
     again = run(Problem.from_dict(free))
     assert again.status == "ok" and again.t_f == pytest.approx(traj.t_f)
+
+
+def test_a_residual_policy_starts_as_the_pd_law_and_its_governor_caps_the_speed(tmp_path):
+    """Residual RL on the PD law (`env.base: pd`): before any update the trained model's
+    deterministic action is zero, so its rollouts are the PD law's, step for step; any
+    residual is held inside the speed governor."""
+    from importlib.resources import files
+
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.envs.baselines import EnvConfig, load_policy, pd_policy, rollout
+
+    config = str(files("armtraj.envs").joinpath("rl-residual-pd.yaml"))
+    run = tmp_path / "run"
+    res = _armtraj(
+        *("rl", "train", "--algo", "sac", "--steps", "100", "--out", str(run)),
+        *("--config", config, *TINY[2:]),  # the env's own horizon, as the PD law has
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    policy = load_policy(run)
+    assert policy.env.base == "pd"
+    dist = get_distribution("hera-reach")
+    for i in range(3):
+        problem = dist.sample(20240601, i)
+        mine, pd = rollout(policy, problem), rollout(pd_policy(problem), problem)
+        np.testing.assert_array_equal(mine.q, pd.q)
+        assert mine.extra["base_controller"] == "pd"
+
+    env = EnvConfig(action_mode="acceleration", base="pd").make()
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        n = 2
+        command = env.command(obs, np.ones(n))
+        assert np.all(np.abs(obs[n : 2 * n] + command) <= env.speed_cap + 1e-6)
+        obs, *_ = env.step(np.ones(n, np.float32))
+    with pytest.raises(Exception, match="PD law commands accelerations"):
+        EnvConfig(base="pd")
+
+
+def test_the_tolerance_ladder_times_the_first_entry_into_each_box():
+    from armtraj.envs.baselines import ladder_summary, ladder_times
+
+    goal = np.array([1.0, 0.0])
+    err = np.array([1.0, 0.5, 0.05, 0.005, 0.0005, 0.0002])
+    q = goal + np.stack([err, -err], axis=1)
+    qd = np.stack([np.array([0.0, 2.0, 0.5, 0.05, 0.005, 0.0])] * 2, axis=1)
+    times = ladder_times(q, qd, goal, dt=0.01)
+    assert times == pytest.approx({"0.1": 0.02, "0.01": 0.03, "0.001": 0.04})
+    assert ladder_times(q[:4], qd[:4], goal, dt=0.01).keys() == {"0.1", "0.01"}
+    rungs = ladder_summary([times, {"0.1": 0.1}, {}], [0.02, 0.05, None])
+    assert [r["reached"] for r in rungs] == [2, 1, 1] and {r["of"] for r in rungs} == {2}
+    assert rungs[0]["median_t_over_exact"] == pytest.approx(1.5)  # (1 + 2) / 2
+    assert rungs[2]["median_t_over_exact"] == pytest.approx(2.0) and rungs[2]["rate"] == 0.5

@@ -49,7 +49,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "or NAME=package.module:factory (default: exact,exact-multistart)",
     )
     p.add_argument("--model", metavar="RUN", help="planner checkpoint (default: shipped model)")
-    p.add_argument("--rl-model", metavar="RUN", help="RL baseline run folder (for rl)")
+    p.add_argument(
+        "--rl-model",
+        metavar="RUN",
+        help="RL baseline run folder for rl (default: the shipped policy)",
+    )
     p.add_argument("--starts", type=int, default=8, help="starts of exact-multistart (default 8)")
     p.add_argument(
         "--no-paper-cases",
