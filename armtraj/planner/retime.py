@@ -11,7 +11,8 @@ point: the minimum-time timing of the path is a sequence of two-variable LPs (Ph
 IEEE T-RO 2018). A backward pass computes the largest x from which the rest of the path can
 still be traversed and stopped at the goal; a forward pass then takes the largest
 acceleration that stays in those sets. u is eliminated from each LP in closed form
-(Fourier-Motzkin), so a pass is a short loop over scalars.
+(Fourier-Motzkin), so a pass is a short loop over scalars: both passes are one CasADi
+function (``mapaccum`` over the grid), compiled to C like the planner's other kernels.
 
 The planner uses it on the network's predicted path: the prediction's geometry is kept and
 its timing replaced by the fastest one the limits allow. The optimal trajectory is the fastest
@@ -21,6 +22,7 @@ timing of its own path, so the remaining gap comes from the path's error alone.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import reduce
 
 import casadi as ca
 import numpy as np
@@ -63,6 +65,9 @@ class Retimer:
         v = model.tool_velocity(q, dq)
         terms = ca.Function("path_terms", [q, dq, ddq], [a, b, c, ca.dot(v, v)])
         self._terms = BufferedFunction(compiled(terms.map(self.config.grid + 1)))
+        self._profile = BufferedFunction(
+            compiled(reachable_profile_function(n, self.config.grid + 1))
+        )
 
     def retime(self, problem, path: BSpline, N: int) -> Guess | None:
         """The fastest timing of ``path`` (a spline on s in [0, 1]) within the limits, sampled
@@ -88,98 +93,124 @@ class Retimer:
                 x_max = np.minimum(x_max, vtool**2 / tool2.ravel())
         x_max[[0, -1]] = 0.0  # rest at both ends
         step = np.diff(sigma)
-        x = _reachable_profile(a, b, c, tau_hi, x_max, step)
-        if x is None:
+        x, fail = self._profile(a.T, b.T, c.T, np.minimum(x_max, 1e12), step, tau_hi)
+        if fail.item():
             return None
-        return _sample(arc, sigma, x, step, a, b, c, N)
+        return _sample(arc, sigma, x.ravel(), step, a, b, c, N)
 
 
-def _bounds_without_transition(a, b, c, tau_hi, x_max, step):
-    """Per grid point: the x-bounds implied by the torque limits alone (u eliminated), and the
-    affine bounds x <= slope * K + offset from pairing torque rows with the transition row
-    x + 2 step u <= K (K: the next point's controllable bound)."""
-    # Rows alpha u + beta x <= gamma: upper and lower torque limits of every joint.
-    alpha = np.concatenate([a, -a], axis=1)
-    beta = np.concatenate([b, -b], axis=1)
-    gamma = np.concatenate([tau_hi - c, tau_hi + c], axis=1)
-    G, R = alpha.shape
-    hi = np.minimum(x_max, 1e12)
-    lo = np.zeros(G)
-    tiny = 1e-12
-    pos, neg = alpha > tiny, alpha < -tiny
-    flat = ~(pos | neg)
-    # rows without u act on x directly
-    with np.errstate(divide="ignore", invalid="ignore"):
-        direct = np.where(flat & (beta > 0), gamma / beta, np.inf).min(axis=1)
-        hi = np.minimum(hi, direct)
-        direct_lo = np.where(flat & (beta < 0), gamma / beta, -np.inf).max(axis=1)
-        lo = np.maximum(lo, direct_lo)
-        bad = np.any(flat & (np.abs(beta) <= tiny) & (gamma < 0), axis=1)
-        # pairs (upper-u row p, lower-u row m): |alpha_m| row_p + alpha_p row_m
-        for p in range(R):
-            for m in range(R):
-                ok = pos[:, p] & neg[:, m]
-                B = -alpha[:, m] * beta[:, p] + alpha[:, p] * beta[:, m]
-                Gm = -alpha[:, m] * gamma[:, p] + alpha[:, p] * gamma[:, m]
-                hi = np.where(ok & (tiny < B), np.minimum(hi, Gm / B), hi)
-                lo = np.where(ok & (-tiny > B), np.maximum(lo, Gm / B), lo)
-                bad |= ok & (np.abs(B) <= tiny) & (Gm < 0)
-        # the transition's lower row -x - 2 step u <= 0 (x_next >= 0) with each upper-u row
-        d = 2 * step[:, None]
-        B = d * beta[:-1] - alpha[:-1]
-        Gm = d * gamma[:-1]
-        okp = pos[:-1]
-        hi[:-1] = np.minimum(hi[:-1], np.where(okp & (tiny < B), Gm / B, np.inf).min(axis=1))
-        lo[:-1] = np.maximum(lo[:-1], np.where(okp & (-tiny > B), Gm / B, -np.inf).max(axis=1))
-        # the transition's upper row x + 2 step u <= K with each lower-u row m:
+#: |alpha| or a denominator below this counts as zero in the eliminations.
+_TINY = 1e-12
+
+
+def _fmin(values):
+    return reduce(ca.fmin, values)
+
+
+def _fmax(values):
+    return reduce(ca.fmax, values)
+
+
+def _safe_div(num, den):
+    return num / ca.if_else(ca.fabs(den) > _TINY, den, 1.0)
+
+
+def _backward_step(n: int) -> ca.Function:
+    """One step of the backward pass at a grid point: the largest controllable x there from
+    the next point's bound K, and whether the point's constraints are contradictory.
+
+    Rows alpha u + beta x <= gamma are the torque limits (upper and lower, every joint); u is
+    eliminated in closed form (Fourier-Motzkin): rows without u bound x directly, pairs of an
+    upper-u and a lower-u row give bounds on x, and so does each row with the transition
+    x + 2 step u in [0, K] (x_next between 0 and the next point's controllable bound)."""
+    a, b, c, tau_hi = (ca.SX.sym(name, n) for name in ("a", "b", "c", "tau_hi"))
+    K, x_max, step = ca.SX.sym("K"), ca.SX.sym("x_max"), ca.SX.sym("step")
+    alpha = ca.vertcat(a, -a)
+    beta = ca.vertcat(b, -b)
+    gamma = ca.vertcat(tau_hi - c, tau_hi + c)
+    R = 2 * n
+    pos = [alpha[r] > _TINY for r in range(R)]
+    neg = [alpha[r] < -_TINY for r in range(R)]
+    flat = [ca.logic_not(ca.logic_or(pos[r], neg[r])) for r in range(R)]
+    his, los, bads = [ca.fmin(x_max, 1e12)], [ca.SX(0.0)], []
+    inf = ca.inf
+
+    def bound(ok, B, G):
+        his.append(ca.if_else(ca.logic_and(ok, B > _TINY), _safe_div(G, B), inf))
+        los.append(ca.if_else(ca.logic_and(ok, B < -_TINY), _safe_div(G, B), -inf))
+
+    for r in range(R):  # rows without u
+        bound(flat[r], beta[r], gamma[r])
+        bads.append(ca.logic_and(flat[r], ca.logic_and(ca.fabs(beta[r]) <= _TINY, gamma[r] < 0)))
+    for p in range(R):  # pairs (upper-u row p, lower-u row m): |alpha_m| row_p + alpha_p row_m
+        for m in range(R):
+            ok = ca.logic_and(pos[p], neg[m])
+            B = -alpha[m] * beta[p] + alpha[p] * beta[m]
+            G = -alpha[m] * gamma[p] + alpha[p] * gamma[m]
+            bound(ok, B, G)
+            bads.append(ca.logic_and(ok, ca.logic_and(ca.fabs(B) <= _TINY, G < 0)))
+    d = 2 * step
+    tops, bottoms = [], []
+    for r in range(R):
+        # the transition's lower row -x - 2 step u <= 0 (x_next >= 0) with an upper-u row
+        bound(pos[r], d * beta[r] - alpha[r], d * gamma[r])
+        # its upper row x + 2 step u <= K with a lower-u row m:
         # (|alpha_m| + 2 step beta_m) x <= |alpha_m| K + 2 step gamma_m
-        B = -alpha[:-1] + d * beta[:-1]
-        slope = np.where(neg[:-1], -alpha[:-1] / np.where(B == 0, 1, B), 0.0)
-        offset = np.where(neg[:-1], d * gamma[:-1] / np.where(B == 0, 1, B), 0.0)
-        upper_k = neg[:-1] & (tiny < B)
-        lower_k = neg[:-1] & (-tiny > B)
-    return hi, lo, bad, slope, offset, upper_k, lower_k, alpha, beta, gamma
-
-
-def _reachable_profile(a, b, c, tau_hi, x_max, step) -> np.ndarray | None:
-    """The time-optimal x = sdot^2 at every grid point (backward then forward pass)."""
-    hi, lo, bad, slope, offset, upper_k, lower_k, alpha, beta, gamma = _bounds_without_transition(
-        a, b, c, tau_hi, x_max, step
+        B = -alpha[r] + d * beta[r]
+        affine = _safe_div(-alpha[r], B) * K + _safe_div(d * gamma[r], B)
+        tops.append(ca.if_else(ca.logic_and(neg[r], B > _TINY), affine, inf))
+        bottoms.append(ca.if_else(ca.logic_and(neg[r], B < -_TINY), affine, -inf))
+    top = _fmin(his + tops)
+    bottom = _fmax(los + bottoms)
+    bad = reduce(ca.logic_or, bads)
+    fail = ca.logic_or(bad, top < bottom - 1e-9 * ca.fmax(1.0, ca.fabs(top)))
+    return ca.Function(
+        "backward_step", [K, a, b, c, x_max, step, tau_hi], [ca.fmax(top, 0.0), fail]
     )
-    G = len(hi)
-    # Scalar loops over Python lists: numpy's per-element overhead would dominate here.
-    tops = [
-        [(s, o) for s, o, use in zip(sl, of, up, strict=True) if use]
-        for sl, of, up in zip(slope.tolist(), offset.tolist(), upper_k.tolist(), strict=True)
+
+
+def _forward_step(n: int) -> ca.Function:
+    """One step of the forward pass: the largest acceleration whose next x stays controllable
+    and within every torque row, and the x it reaches."""
+    a, b, c, tau_hi = (ca.SX.sym(name, n) for name in ("a", "b", "c", "tau_hi"))
+    x, K, K_next, step = (ca.SX.sym(name) for name in ("x", "K", "K_next", "step"))
+    alpha = ca.vertcat(a, -a)
+    beta = ca.vertcat(b, -b)
+    gamma = ca.vertcat(tau_hi - c, tau_hi + c)
+    xi = ca.fmin(x, K)
+    limits = [(K_next - xi) / (2 * step)] + [
+        ca.if_else(alpha[r] > _TINY, _safe_div(gamma[r] - beta[r] * xi, alpha[r]), ca.inf)
+        for r in range(2 * n)
     ]
-    bottoms = [
-        [(s, o) for s, o, use in zip(sl, of, lw, strict=True) if use]
-        for sl, of, lw in zip(slope.tolist(), offset.tolist(), lower_k.tolist(), strict=True)
-    ]
-    hi_l, lo_l, bad_l = hi.tolist(), lo.tolist(), bad.tolist()
-    K = [0.0] * G  # largest x from which the goal is still reached at rest
-    for i in range(G - 2, -1, -1):
-        k_next = K[i + 1]
-        top = min([hi_l[i]] + [s * k_next + o for s, o in tops[i]])
-        bottom = max([lo_l[i]] + [s * k_next + o for s, o in bottoms[i]])
-        if bad_l[i] or top < bottom - 1e-9 * max(1.0, abs(top)):
-            return None
-        K[i] = max(top, 0.0)
-    # forward: the largest acceleration whose next x stays controllable
-    accel_rows = [
-        [(al, be, ga) for al, be, ga in zip(ar, br, gr, strict=True) if al > 1e-12]
-        for ar, br, gr in zip(alpha.tolist(), beta.tolist(), gamma.tolist(), strict=True)
-    ]
-    steps = step.tolist()
-    x = [0.0] * G
-    for i in range(G - 1):
-        xi = min(x[i], K[i])
-        u = min(
-            [(K[i + 1] - xi) / (2 * steps[i])]
-            + [(ga - be * xi) / al for al, be, ga in accel_rows[i]]
-        )
-        x[i + 1] = min(max(xi + 2 * steps[i] * u, 0.0), K[i + 1])
-    return np.array(x)
+    x_next = ca.fmin(ca.fmax(xi + 2 * step * _fmin(limits), 0.0), K_next)
+    return ca.Function("forward_step", [x, K, K_next, a, b, c, step, tau_hi], [x_next])
+
+
+def reachable_profile_function(n: int, points: int) -> ca.Function:
+    """``(a, b, c, x_max, step, tau_hi) -> (x, fail)``: the time-optimal x = sdot^2 on a grid
+    of ``points`` (backward pass, then forward pass), one function to compile.
+
+    ``a``, ``b``, ``c`` are n x points (the path-dynamics terms), ``x_max`` 1 x points (the
+    speed limits' bound on x, zero at both ends), ``step`` 1 x (points - 1) the grid's
+    arc-length steps, ``tau_hi`` the torque limits (n). ``fail`` is nonzero when no timing
+    keeps the torques within their limits."""
+    G = points
+    a, b, c = (ca.MX.sym(name, n, G) for name in ("a", "b", "c"))
+    x_max, step, tau_hi = (
+        ca.MX.sym("x_max", 1, G),
+        ca.MX.sym("step", 1, G - 1),
+        ca.MX.sym("tau_hi", n),
+    )
+    back = list(range(G - 2, -1, -1))  # the backward pass runs from the goal to the start
+    K_rev, fail = _backward_step(n).mapaccum(G - 1)(
+        0.0, a[:, back], b[:, back], c[:, back], x_max[:, back], step[:, back], tau_hi
+    )
+    K = ca.horzcat(K_rev[:, list(range(G - 2, -1, -1))], 0.0)  # K at points 0 .. G-1
+    x_next = _forward_step(n).mapaccum(G - 1)(
+        0.0, K[:, : G - 1], K[:, 1:], a[:, : G - 1], b[:, : G - 1], c[:, : G - 1], step, tau_hi
+    )
+    x = ca.horzcat(0.0, x_next)
+    return ca.Function("reachable_profile", [a, b, c, x_max, step, tau_hi], [x, ca.mmax(fail)])
 
 
 def _sample(arc: ArcPath, s, x, step, a, b, c, N: int) -> Guess | None:
