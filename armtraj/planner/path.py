@@ -51,19 +51,30 @@ def fit_path(guess: Guess, config: PathConfig) -> BSpline:
     """A clamped cubic B-spline q(s), s in [0, 1] the prediction's normalised time, fitted by
     least squares to the knot angles and (scaled) speeds and pinned at rest at both ends."""
     q, qd = np.asarray(guess.q, float), np.asarray(guess.qd, float)
-    s = np.linspace(0.0, 1.0, len(q))
     m = config.coefficients
+    knots, B0, B1, solve = _fit_operator(len(q), m, config.speed_weight)
+    ctrl = np.zeros((m, q.shape[1]))
+    ctrl[:2], ctrl[-2:] = q[0], q[-1]  # equal end pairs: zero slope at both rests
+    w = config.speed_weight
+    rhs = np.concatenate([q - B0 @ ctrl, w * (guess.t_f * qd - B1 @ ctrl)])
+    ctrl[2 : m - 2] = solve @ rhs
+    return BSpline(knots, ctrl, 3)
+
+
+@lru_cache(maxsize=16)
+def _fit_operator(samples: int, m: int, speed_weight: float):
+    """The fit's fixed parts for ``samples`` knots and ``m`` coefficients: the knot vector,
+    the basis and its derivative at the samples, and the least-squares solution operator of
+    the free coefficients (the design matrix does not depend on the prediction)."""
+    s = np.linspace(0.0, 1.0, samples)
     knots = np.concatenate([[0.0] * 3, np.linspace(0.0, 1.0, m - 2), [1.0] * 3])
     basis = BSpline(knots, np.eye(m), 3)
     B0, B1 = basis(s), basis(s, 1)
-    ctrl = np.zeros((m, q.shape[1]))
-    ctrl[:2], ctrl[-2:] = q[0], q[-1]  # equal end pairs: zero slope at both rests
     free = slice(2, m - 2)
-    w = config.speed_weight
-    lhs = np.concatenate([B0[:, free], w * B1[:, free]])
-    rhs = np.concatenate([q - B0 @ ctrl, w * (guess.t_f * qd - B1 @ ctrl)])
-    ctrl[free] = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
-    return BSpline(knots, ctrl, 3)
+    solve = np.linalg.pinv(np.concatenate([B0[:, free], speed_weight * B1[:, free]]))
+    for a in (knots, B0, B1, solve):
+        a.flags.writeable = False
+    return knots, B0, B1, solve
 
 
 def clear_path(
@@ -82,7 +93,7 @@ def clear_path(
     if not len(circles) or config.clear_iterations == 0:
         return path
     m = len(path.c)
-    basis = BSpline(path.t, np.eye(m), 3)(np.linspace(0.0, 1.0, config.clear_samples))
+    basis = _basis_at(tuple(path.t), config.clear_samples)
     B0 = basis[:, 2 : m - 2]  # the free coefficients' columns
     ctrl = np.array(path.c, float)
     inverse = _bending_inverse(m, ctrl.shape[1], config.clear_stiffness)
@@ -106,6 +117,15 @@ def clear_path(
         step *= min(1.0, config.clear_step / max(float(np.max(np.abs(step))), 1e-12))
         ctrl[2 : m - 2] += step.reshape(m - 4, -1)
     return BSpline(path.t, ctrl, 3)
+
+
+@lru_cache(maxsize=16)
+def _basis_at(knots: tuple[float, ...], samples: int) -> np.ndarray:
+    """The cubic B-spline basis of ``knots`` at ``samples`` equally spaced s in [0, 1]."""
+    m = len(knots) - 4
+    basis = BSpline(np.asarray(knots), np.eye(m), 3)(np.linspace(0.0, 1.0, samples))
+    basis.flags.writeable = False
+    return basis
 
 
 @lru_cache(maxsize=16)
