@@ -334,9 +334,37 @@ def train(
         if "successes" in data and len(data["successes"]):
             summary["eval_success_rate"] = data["successes"].mean(axis=1).round(3).tolist()
     write_json(run / "train.json", summary)
+    if evals.exists():
+        plot_learning_curve(run)
     venv.close()
     eval_env.close()
     return summary
+
+
+def plot_learning_curve(run: str | Path) -> Path:
+    """``RUN/learning_curve.png``: success rate and mean return on the held-out evaluation
+    tasks against training steps, from ``RUN/evaluations.npz``."""
+    from armtraj.plotting import pyplot  # heavy: matplotlib
+
+    run = Path(run)
+    data = np.load(run / "evaluations.npz")
+    steps = data["timesteps"]
+    plt = pyplot()
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    if "successes" in data and len(data["successes"]):
+        top.plot(steps, 100 * data["successes"].mean(axis=1), "o-", ms=3)
+    top.set_ylabel("success on held-out tasks (%)")
+    top.grid(alpha=0.3)
+    bottom.plot(steps, data["results"].mean(axis=1), "o-", ms=3, color="#eb5757")
+    bottom.set_ylabel("mean return")
+    bottom.set_xlabel("environment steps")
+    bottom.grid(alpha=0.3)
+    fig.suptitle(f"{run.name}: {data['results'].shape[1]} held-out tasks per evaluation")
+    fig.tight_layout()
+    path = run / "learning_curve.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def _start_at_base(model) -> None:

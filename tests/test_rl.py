@@ -76,6 +76,7 @@ def test_sac_train_then_eval_writes_verifiable_trajectories(tmp_path):
     assert (run / "checkpoints" / "rl_model_replay_buffer_100_steps.pkl").exists()
     evals = np.load(run / "evaluations.npz")
     assert evals["results"].shape == (2, 2)
+    assert (run / "learning_curve.png").stat().st_size > 0
 
     out = tmp_path / "eval"
     res = _armtraj(
