@@ -252,6 +252,31 @@ def pose_clearance(arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | No
     return gaps
 
 
+def keeps_clearance(
+    arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | None, clearance: float
+) -> bool:
+    """Whether every pose of the batch clears every circle and the body by ``clearance``:
+    ``pose_clearance(...).min() >= clearance``, with the body's exact gaps computed only for
+    the poses that a cheap lower bound (a link's lower end minus the profile's maximum under
+    it, `Body.max_height_between`) does not already prove clear."""
+    q = np.asarray(q, float).reshape(-1, arm.n)
+    circles = np.asarray(circles, float).reshape(-1, 3)
+    if len(circles) and circle_gaps(arm, q, circles).min() < clearance:
+        return False
+    if body is None:
+        return True
+    p = joint_positions_np(arm, q)
+    a = p[:, :-1, :].copy()
+    b = p[:, 1:, :]
+    a[:, 0, :] = (b[:, 0, :] - a[:, 0, :]) / arm.lengths[0] * MOUNT_RADIUS  # the mount
+    x0, x1 = np.minimum(a[..., 0], b[..., 0]), np.maximum(a[..., 0], b[..., 0])
+    lo, hi = body.x_range
+    bound = np.minimum(a[..., 1], b[..., 1]) - body.max_height_between(x0, x1)
+    bound = np.where((x1 >= lo) & (x0 <= hi), bound, np.inf).min(axis=-1)
+    unproved = bound < clearance
+    return not unproved.any() or bool(body_gaps(arm, q[unproved], body).min() >= clearance)
+
+
 def body_edge_gaps(arm: Arm, q: np.ndarray, body: Body, margin: np.ndarray) -> np.ndarray:
     """The body profile continued flat for ``margin`` metres past each end of its x range:
     min of y - profile(end) over every link's points with x in [lo - margin, lo] or

@@ -359,6 +359,25 @@ def test_profile_bound_over_a_span_is_an_upper_bound_and_tight():
     assert body.max_height() >= body.height(np.linspace(lo, hi, 10001)).max()
 
 
+def test_keeps_clearance_is_the_exact_minimum_gap_against_the_clearance():
+    """The culled test (`keeps_clearance`) answers as the exact gaps do, on batches of poses
+    from far above the body to touching it, with and without circles."""
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.geometry import keeps_clearance, pose_clearance
+
+    rng = np.random.default_rng(4)
+    for i in range(150):
+        problem = get_distribution("hera-reach").sample(11, i)
+        arm, circles, body = problem.arm, problem.circles_array, problem.body
+        s = np.linspace(0.0, 1.0, 30)[:, None]
+        end = np.asarray(problem.goal) + rng.normal(0.0, 0.6, 2)
+        poses = (1 - s) * np.asarray(problem.start) + s * end
+        exact = float(pose_clearance(arm, poses, circles, body).min())
+        for clearance in (0.0, problem.clearance, 0.05, exact, exact + 1e-9):
+            assert keeps_clearance(arm, poses, circles, body, clearance) == (exact >= clearance)
+        assert keeps_clearance(arm, poses, np.zeros((0, 3)), None, 1e9)
+
+
 # --------------------------------------------------------------------------------------
 # Between the grid's samples: what only the proof can catch. Each case is built so that
 # every grid sample passes and the truth (the fine simulation) does not, and each has a

@@ -44,7 +44,7 @@ import numpy as np
 
 from armtraj.check.certificate import CertifyConfig, proves_disconnected
 from armtraj.check.fastcheck import FastChecker, FastReport
-from armtraj.geometry import circle_gaps, pose_clearance
+from armtraj.geometry import circle_gaps, keeps_clearance
 from armtraj.ocp.exact import solve
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
@@ -528,8 +528,9 @@ def _line_is_free(problem: Problem, samples: int = 40) -> bool:
     Gauss-Newton steps, and the network's heads cover the ways round)."""
     s = np.linspace(0.0, 1.0, samples)[:, None]
     line = (1 - s) * np.asarray(problem.start) + s * np.asarray(problem.goal)
-    gap = pose_clearance(problem.arm, line, problem.circles_array, problem.body)
-    return bool(np.min(gap) >= problem.clearance)
+    return keeps_clearance(
+        problem.arm, line, problem.circles_array, problem.body, problem.clearance
+    )
 
 
 def _near_circles(problem: Problem, q: np.ndarray, distance: float) -> Problem:
