@@ -16,6 +16,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -499,10 +500,9 @@ def _tail_section(
     return blocks
 
 
-def read_sources(out: Path, rows: Sequence[dict], method: str) -> list[str | None] | None:
-    """Who answered each of the method's pairs, from its trajectory files (`answer_source`);
-    None when no file of the method is a planner answer (the method is not the planner)."""
-    sources = []
+def trajectory_docs(out: Path, rows: Sequence[dict], method: str) -> list[tuple[dict, Any]]:
+    """The method's rows, each with its trajectory file's JSON (None where it cannot be read)."""
+    docs = []
     for r in rows:
         if r["method"] != method:
             continue
@@ -510,7 +510,14 @@ def read_sources(out: Path, rows: Sequence[dict], method: str) -> list[str | Non
             doc = json.loads(trajectory_path(out, method, r["task"]).read_text())
         except (OSError, ValueError):
             doc = None
-        sources.append(answer_source(doc))
+        docs.append((r, doc))
+    return docs
+
+
+def read_sources(out: Path, rows: Sequence[dict], method: str) -> list[str | None] | None:
+    """Who answered each of the method's pairs, from its trajectory files (`answer_source`);
+    None when no file of the method is a planner answer (the method is not the planner)."""
+    sources = [answer_source(doc) for _, doc in trajectory_docs(out, rows, method)]
     return sources if any(s is not None for s in sources) else None
 
 
@@ -557,16 +564,9 @@ def _ladder_section(out: Path, rows: Sequence[dict], methods: Sequence[str]) -> 
             reference[r["task"]] = min(reference.get(r["task"], math.inf), r["t_f"])
     cells = []
     for m in methods:
-        ladders, exact = [], []
-        for r in rows:
-            if r["method"] != m:
-                continue
-            try:
-                doc = json.loads(trajectory_path(out, m, r["task"]).read_text())
-            except (OSError, ValueError):
-                doc = {}
-            ladders.append(doc.get("ladder_t") if isinstance(doc, dict) else None)
-            exact.append(reference.get(r["task"]))
+        docs = trajectory_docs(out, rows, m)
+        ladders = [doc.get("ladder_t") if isinstance(doc, dict) else None for _, doc in docs]
+        exact = [reference.get(r["task"]) for r, _ in docs]
         if not ladders or all(x is None for x in ladders):
             continue
         ladder = ladder_summary([x or {} for x in ladders], exact)
