@@ -257,9 +257,9 @@ def main() -> None:
         )
     print(
         "| mode | median ms (solved tasks) | p95 ms (solved tasks) | plan loop ms/task | "
-        "plan_batch ms/task | stage medians ms (no fallback) |"
+        "plan_batch ms/task | plan_batch plans/s per core | stage medians ms (no fallback) |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         stage = ", ".join(
             f"{k.removesuffix('_s')} {v:.2f}"
@@ -268,7 +268,8 @@ def main() -> None:
         print(
             f"| {r['mode']} | {r['latency_median_solvable_ms']:.1f} | "
             f"{r['latency_p95_solvable_ms']:.1f} | {r['plan_loop_ms_per_task']:.1f} | "
-            f"{r['plan_batch_ms_per_task']:.1f} | {stage} |"
+            f"{r['plan_batch_ms_per_task']:.1f} | {1e3 / r['plan_batch_ms_per_task']:.0f} | "
+            f"{stage} |"
         )
     for r in rows:
         print(
