@@ -16,7 +16,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 
 from armtraj.arm import Arm
-from armtraj.geometry import circle_gaps_with_gradient
+from armtraj.geometry import circle_gaps, circle_gaps_with_gradient
 from armtraj.trajectory import Guess
 
 
@@ -96,6 +96,8 @@ def clear_path(
     basis = _basis_at(tuple(path.t), config.clear_samples)
     B0 = basis[:, 2 : m - 2]  # the free coefficients' columns
     ctrl = np.array(path.c, float)
+    if circle_gaps(arm, basis @ ctrl, circles).min() >= clearance - config.clear_tolerance:
+        return path  # most paths: clear already, no gradient needed
     inverse = _bending_inverse(m, ctrl.shape[1], config.clear_stiffness)
     for _ in range(config.clear_iterations):
         gaps, grad = circle_gaps_with_gradient(arm, basis @ ctrl, circles)
