@@ -22,7 +22,7 @@ from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
 
 #: Methods of the CI-sized evaluation (add planner modes here once they exist: one line).
-METHODS = "exact,exact-multistart,refine,raw,pd"
+METHODS = "exact,exact-multistart,refine,raw,pd,rl"
 #: Tasks of seed 0 of hera-reach that share one structure (one circle), so one OCP build each.
 TASK_INDICES = (0, 5, 9)
 
@@ -393,7 +393,8 @@ def test_report_scores_rollouts_at_the_tolerance_ladder(evaluated):
     rows = read_jsonl(out / "results.jsonl")
     md = (out / "report.md").read_text()
     table = _md_table(md, "## Rollouts at a ladder of goal tolerances")
-    assert [c[0] for c in table] == ["pd"] * 3  # the planner and the solver have no ladder
+    # the rollout methods, three rungs each; the planner and the solver have no ladder
+    assert [c[0] for c in table] == ["pd"] * 3 + ["rl"] * 3
     ref = {r["task"]: r["t_f"] for r in rows if r["method"] == "exact-multistart" and r["feasible"]}
     pd = [r for r in rows if r["method"] == "pd" and r["task"] in ref]
     reached = [int(c[2].split(" / ")[0]) for c in table]

@@ -278,3 +278,26 @@ def test_the_tolerance_ladder_times_the_first_entry_into_each_box():
     assert [r["reached"] for r in rungs] == [2, 1, 1] and {r["of"] for r in rungs} == {2}
     assert rungs[0]["median_t_over_exact"] == pytest.approx(1.5)  # (1 + 2) / 2
     assert rungs[2]["median_t_over_exact"] == pytest.approx(2.0) and rungs[2]["rate"] == 0.5
+
+
+def test_the_shipped_policy_is_loaded_by_name_and_judged_by_the_verifier(tmp_path):
+    """`rl eval --model shipped` rolls out the policy in the package (a residual on the PD
+    law); every rollout the env calls a success the verifier passes, and the reverse."""
+    from armtraj.envs.baselines import CONFIG_FILE, load_policy, shipped_policy_dir
+
+    assert (shipped_policy_dir() / CONFIG_FILE).is_file()
+    assert (shipped_policy_dir() / "RL_CARD.md").is_file()
+    assert load_policy("shipped").env.base == "pd"
+    res = _armtraj(
+        *("rl", "eval", "--model", "shipped", "--problems", "hera-reach", "--n", "3"),
+        *("--seed", "20240601", "--out", "out", "--exact-starts", "0"),
+        cwd=tmp_path,
+    )
+    assert res.returncode in (0, 1), res.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["n"] == 3 and summary["env_verifier_disagreements"] == 0
+    assert summary["base_controller"] == "pd" and summary["model"].endswith("model.zip")
+    for row in summary["tasks"]:
+        traj = Trajectory.load(tmp_path / "out" / f"{row['task']}.json")
+        problem = Problem.load(tmp_path / "out" / "problems" / f"{row['task']}.json")
+        assert verify(problem, traj).feasible == (traj.status == "ok") == row["feasible"]
