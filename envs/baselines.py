@@ -368,19 +368,22 @@ def plot_learning_curve(run: str | Path) -> Path:
 
 
 def _start_at_base(model) -> None:
-    """Zero the actor's output layer, so the untrained deterministic policy is the base law.
+    """Zero the policy's output layer, so the untrained deterministic policy is the base law.
 
     The learning curve then starts at the base controller's score instead of at a random
-    residual's; SAC still explores around it through its (unchanged) standard deviation.
+    residual's; the algorithm still explores around it (SAC's and PPO's standard deviation,
+    TD3's action noise are unchanged). The mean action's last layer: ``actor.mu`` for SAC and
+    TD3 (and TD3's target actor), ``policy.action_net`` for PPO.
     """
     import torch  # heavy: torch
 
-    actors = [model.actor] + ([model.actor_target] if hasattr(model, "actor_target") else [])
-    for actor in actors:
-        layers = [m for m in actor.mu.modules() if isinstance(m, torch.nn.Linear)]
+    actors = [getattr(model, name, None) for name in ("actor", "actor_target")]
+    outputs = [a.mu for a in actors if a is not None] or [model.policy.action_net]
+    for output in outputs:
+        last = [m for m in output.modules() if isinstance(m, torch.nn.Linear)][-1]
         with torch.no_grad():
-            layers[-1].weight.zero_()
-            layers[-1].bias.zero_()
+            last.weight.zero_()
+            last.bias.zero_()
 
 
 # ---------------------------------------------------------------------------- rollouts

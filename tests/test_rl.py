@@ -301,3 +301,24 @@ def test_the_shipped_policy_is_loaded_by_name_and_judged_by_the_verifier(tmp_pat
         traj = Trajectory.load(tmp_path / "out" / f"{row['task']}.json")
         problem = Problem.load(tmp_path / "out" / "problems" / f"{row['task']}.json")
         assert verify(problem, traj).feasible == (traj.status == "ok") == row["feasible"]
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+def test_every_algorithm_starts_a_residual_run_at_the_base_law(algo):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from armtraj.envs.baselines import (
+        EnvConfig,
+        _algo_class,
+        _algo_kwargs,
+        _start_at_base,
+        resolve_config,
+    )
+
+    cfg = resolve_config(None, [])
+    env = EnvConfig(action_mode="acceleration", base="pd")
+    venv = make_vec_env(lambda: env.make("hera-reach"), n_envs=1, seed=0)
+    model = _algo_class(algo)(env=venv, seed=0, verbose=0, **_algo_kwargs(algo, cfg[algo], 2))
+    assert np.any(model.predict(venv.reset(), deterministic=True)[0] != 0)
+    _start_at_base(model)
+    np.testing.assert_array_equal(model.predict(venv.reset(), deterministic=True)[0], 0.0)
