@@ -26,6 +26,7 @@ from armtraj.envs import ENV_ID
 from armtraj.envs.arm_reach import ACTION_MODES, RewardConfig
 from armtraj.errors import InputError
 from armtraj.io import write_json
+from armtraj.plotting import pyplot
 from armtraj.problem import Problem
 from armtraj.trajectory import SCHEMA as TRAJECTORY_SCHEMA
 from armtraj.trajectory import Trajectory
@@ -344,8 +345,6 @@ def train(
 def plot_learning_curve(run: str | Path) -> Path:
     """``RUN/learning_curve.png``: success rate and mean return on the held-out evaluation
     tasks against training steps, from ``RUN/evaluations.npz``."""
-    from armtraj.plotting import pyplot  # heavy: matplotlib
-
     run = Path(run)
     data = np.load(run / "evaluations.npz")
     steps = data["timesteps"]

@@ -157,7 +157,9 @@ def test_a_time_budget_stops_a_hopeless_multistart(case1):
     began = time.perf_counter()
     traj = solve(crawl, starts=4, time_budget_s=1.5)
     elapsed = time.perf_counter() - began
-    assert elapsed < 1.5 + 1.5, elapsed
+    # Stopped by the budget, not by IPOPT's own limit on every start (216 s before): the
+    # margin is for a loaded machine, where the build and one iteration take seconds.
+    assert elapsed < 1.5 + 10.0, elapsed
     assert traj.status in ("failed", "infeasible")
     assert "time budget of 1.5 s ran out" in traj.message
     assert traj.extra["budget_ran_out"] is True and traj.extra["starts_tried"] < 4

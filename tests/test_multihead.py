@@ -182,7 +182,9 @@ def test_training_uses_every_mode_and_logs_coverage(dataset, tmp_path, monkeypat
         assert np.isfinite(last[key]), key
     assert 0 <= last["val_modes_covered"] <= 1
     assert np.isfinite(last["val_mode_tf_rel_err_median"])
-    assert last["val_oracle_loss"] <= last["val_top_loss"] + 1e-9
+    # the best head is never worse than the top-scored one; float32 sums differ in the 7th
+    # digit when they are the same head
+    assert last["val_oracle_loss"] <= last["val_top_loss"] * (1 + 1e-5) + 1e-9
 
 
 def test_cli_trains_two_heads_and_the_checkpoint_predicts_them(dataset, tmp_path):
