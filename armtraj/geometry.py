@@ -224,19 +224,25 @@ def _batch_polyval(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
+def body_segments(arm: Arm, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The links' ends (a, b), each (..., n_links, 2), as the body sees them: link 1 starts
+    at the mount's edge (its first MOUNT_RADIUS metres are exempt)."""
+    p = joint_positions_np(arm, q)
+    a = p[..., :-1, :].copy()
+    b = p[..., 1:, :]
+    direction = (b[..., 0, :] - a[..., 0, :]) / arm.lengths[0]
+    a[..., 0, :] = direction * MOUNT_RADIUS
+    return a, b
+
+
 def body_gaps(arm: Arm, q: np.ndarray, body: Body) -> np.ndarray:
     """Exact vertical gap of every link above the body profile: (..., n_links).
 
     Link 1's first MOUNT_RADIUS metres (the mount) are exempt; +inf where a link has no point
     over the profile's x range.
     """
-    p = joint_positions_np(arm, q)
     lead = q.shape[:-1] if np.ndim(q) > 1 else ()
-    a = p[..., :-1, :].copy()
-    b = p[..., 1:, :]
-    # Start link 1 at the mount's edge.
-    direction = (b[..., 0, :] - a[..., 0, :]) / arm.lengths[0]
-    a[..., 0, :] = direction * MOUNT_RADIUS
+    a, b = body_segments(arm, q)
     gaps = _segment_body_gap(body, a, b)
     return gaps.reshape(lead + (arm.n,))
 
@@ -265,10 +271,7 @@ def keeps_clearance(
         return False
     if body is None:
         return True
-    p = joint_positions_np(arm, q)
-    a = p[:, :-1, :].copy()
-    b = p[:, 1:, :]
-    a[:, 0, :] = (b[:, 0, :] - a[:, 0, :]) / arm.lengths[0] * MOUNT_RADIUS  # the mount
+    a, b = body_segments(arm, q)
     x0, x1 = np.minimum(a[..., 0], b[..., 0]), np.maximum(a[..., 0], b[..., 0])
     lo, hi = body.x_range
     bound = np.minimum(a[..., 1], b[..., 1]) - body.max_height_between(x0, x1)
@@ -287,10 +290,7 @@ def body_edge_gaps(arm: Arm, q: np.ndarray, body: Body, margin: np.ndarray) -> n
     a link point that moves into the x range must come from within the margin outside it.
     Link 1's mount is exempt as in `body_gaps`.
     """
-    p = joint_positions_np(arm, q)
-    a = p[..., :-1, :].copy()
-    b = p[..., 1:, :]
-    a[..., 0, :] = (b[..., 0, :] - a[..., 0, :]) / arm.lengths[0] * MOUNT_RADIUS
+    a, b = body_segments(arm, q)
     margin = np.broadcast_to(np.asarray(margin, float), a.shape[:-1])
     lo, hi = body.x_range
     level_lo, level_hi = (float(v) for v in body.height(np.array([lo, hi])))
