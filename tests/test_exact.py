@@ -17,7 +17,12 @@ from armtraj.ocp.exact import solve
 from armtraj.ocp.polish import polish
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
-from armtraj.ocp.transcription import ocp_for, time_bound
+from armtraj.ocp.transcription import (
+    keeps_body_clearance,
+    ocp_for,
+    solve_body_lazily,
+    time_bound,
+)
 from armtraj.paper import load_case
 from armtraj.problem import Problem
 
@@ -214,3 +219,47 @@ def test_solve_modes_keeps_every_distinct_verified_optimum(case1):
     assert modes[0].extra["start"] == plain.extra["start_won"]
     assert answer.extra["start_verified"] == plain.extra["start_verified"]
     assert "modes" not in plain.extra and "signature" not in plain.extra
+
+
+def _first_guess(problem: Problem):
+    seeds = SeedConfig()
+    return path_guess(problem, seed_paths(problem, seeds, 1)[0], 50, seeds)
+
+
+def test_the_body_rows_are_left_out_where_the_answer_keeps_the_clearance(case1):
+    guess = _first_guess(case1)
+    built, lazy = solve_body_lazily(ocp_for, case1, guess)
+    full = ocp_for(Structure.of(case1)).solve(case1, guess)
+    assert built.structure.body is None  # answered without the body's rows
+    assert lazy.trajectory.status == full.trajectory.status == "ok"
+    assert keeps_body_clearance(case1, lazy)
+    assert lazy.trajectory.t_f == pytest.approx(full.trajectory.t_f, rel=1e-6)
+    assert lazy.trajectory.iterations < full.trajectory.iterations
+
+
+#: A hera-anystart draw (seed 3, index 18) whose fastest motion without the body's rows
+#: sweeps link 2 closer to the body than the clearance.
+CUTS_THE_BODY = Problem.from_dict(
+    {
+        "schema": "armtraj.problem/1",
+        "arm": "hera",
+        "start": [1.2010295398013933, -0.14934509712881994],
+        "goal": [2.549281782412046, 1.0374880470562613],
+        "body": "hera",
+        "clearance": 0.005,
+    }
+)
+
+
+def test_the_body_rows_are_added_where_the_relaxed_answer_cuts_the_clearance():
+    problem, guess = CUTS_THE_BODY, _first_guess(CUTS_THE_BODY)
+    relaxed = ocp_for(replace(Structure.of(problem), body=None)).solve(problem, guess)
+    assert relaxed.trajectory.status == "ok" and not keeps_body_clearance(problem, relaxed)
+    built, answer = solve_body_lazily(ocp_for, problem, guess)
+    assert built.structure.body is not None
+    assert answer.trajectory.status == "ok" and keeps_body_clearance(problem, answer)
+    # both solves are counted
+    assert answer.trajectory.iterations > relaxed.trajectory.iterations
+    traj = solve(problem)
+    assert traj.status == "ok" and verify(problem, traj).feasible
+    assert traj.t_f == pytest.approx(answer.trajectory.t_f, rel=1e-6)

@@ -23,10 +23,16 @@ from armtraj.geometry import pose_clearance
 from armtraj.ocp.homotopy import same_mode, signature
 from armtraj.ocp.polish import polish
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
-from armtraj.ocp.structure import OCPConfig, Structure
-from armtraj.ocp.transcription import MinTimeOCP, OCPSolution, is_finite_traj, ocp_for
+from armtraj.ocp.structure import OCPConfig
+from armtraj.ocp.transcription import (
+    MinTimeOCP,
+    OCPSolution,
+    is_finite_traj,
+    ocp_for,
+    solve_body_lazily,
+)
 from armtraj.problem import Problem
-from armtraj.trajectory import Trajectory
+from armtraj.trajectory import Guess, Trajectory
 
 #: Re-solves with a tighter speed or joint-limit back-off when the verifier sees a bulge
 #: between knots.
@@ -162,25 +168,23 @@ def _solve(
             solve_time_s=time.perf_counter() - clock.began,
             extra={"starts_tried": 0, "starts_ok": 0, **budget_extra},
         ), []
-    ocp = ocp_for(Structure.of(problem), config)
     paths = seed_paths(problem, seeds, starts)
-    results: list[OCPSolution] = []
+    results: list[tuple[MinTimeOCP, OCPSolution]] = []  # each with the OCP that gave it
     for path in paths:
         if clock.spent():
             break
-        result = ocp.solve(
-            problem, path_guess(problem, path, config.N, seeds), deadline=clock.deadline
-        )
-        results.append(result)
+        guess = path_guess(problem, path, config.N, seeds)
+        built, result = _solved(problem, guess, config, clock)
+        results.append((built, result))
         if result.timed_out:
             clock.ran_out = True
             break
-    trajs = [r.trajectory for r in results]
+    trajs = [r.trajectory for _, r in results]
     ok = [i for i, t in enumerate(trajs) if t.status == "ok"]
     iterations = sum(t.iterations for t in trajs)
     extra: dict = {}
     if ok and check:
-        traj, more, extra = _verify_starts(ocp, problem, results, ok, clock)
+        traj, more, extra = _verify_starts(problem, results, ok, clock)
         iterations += more
     elif ok:
         traj = min((trajs[i] for i in ok), key=lambda t: t.t_f)
@@ -222,13 +226,13 @@ def _solve(
         return traj, []
     # The answer is final above (bit-identical to `solve`); only then are the other starts
     # verified, so their repairs change nothing of it.
-    order = sorted(ok, key=lambda i: results[i].trajectory.t_f)
+    order = sorted(ok, key=lambda i: results[i][1].trajectory.t_f)
     unverified = [i for i in order if extra["start_verified"][i] is None]
     found = [(extra["start_won"], traj)]
     for i in unverified:
         if clock.spent():
             break
-        verdict = _verified(ocp, problem, results[i], clock)
+        verdict = _verified(*results[i], problem, clock)
         if verdict.report.feasible:
             found.append((i, verdict.trajectory))
     return traj, _distinct_modes(problem, found)
@@ -253,10 +257,24 @@ def _out_of_time(clock: _Clock, trajs: list[Trajectory], paths: list) -> str:
     return f"the time budget of {clock.budget:g} s ran out {done}, none converged{last}"
 
 
+def _solved(
+    problem: Problem, guess: Guess, config: OCPConfig, clock: _Clock, **backoffs: float
+) -> tuple[MinTimeOCP, OCPSolution]:
+    """One solve on ``config``'s grid, the body's rows added only where needed
+    (`solve_body_lazily`), with the OCP that gave it."""
+    return solve_body_lazily(
+        lambda structure: ocp_for(structure, config),
+        problem,
+        guess,
+        lazy=config.lazy_body,
+        deadline=clock.deadline,
+        **backoffs,
+    )
+
+
 def _verify_starts(
-    ocp: MinTimeOCP,
     problem: Problem,
-    results: list[OCPSolution],
+    results: list[tuple[MinTimeOCP, OCPSolution]],
     ok: list[int],
     clock: _Clock,
 ) -> tuple[Trajectory, int, dict]:
@@ -264,14 +282,14 @@ def _verify_starts(
 
     Returns the answer (the first that passes, else the fastest start ``failed`` with the
     verifier's reason), the extra solver iterations and the metadata to record."""
-    order = sorted(ok, key=lambda i: results[i].trajectory.t_f)
+    order = sorted(ok, key=lambda i: results[i][1].trajectory.t_f)
     verdicts: list[bool | None] = [None] * len(results)
     iterations = 0
     first: _Verdict | None = None
     for rank, i in enumerate(order):
         if rank and clock.spent():  # the fastest is verified whatever the budget says
             break
-        verdict = _verified(ocp, problem, results[i], clock)
+        verdict = _verified(*results[i], problem, clock)
         iterations += verdict.iterations
         verdicts[i] = verdict.report.feasible
         first = first or verdict
@@ -317,7 +335,7 @@ class _Verdict:
         }
 
 
-def _verified(ocp: MinTimeOCP, problem: Problem, solution: OCPSolution, clock: _Clock) -> _Verdict:
+def _verified(ocp: MinTimeOCP, solution: OCPSolution, problem: Problem, clock: _Clock) -> _Verdict:
     """Verify one converged start; where the verifier rejects it, repair and verify again.
 
     A drift of the simulation from the collocation states: `polish` the torques against the
@@ -356,9 +374,10 @@ def _verified(ocp: MinTimeOCP, problem: Problem, solution: OCPSolution, clock: _
             speed_backoff = min(speed_backoff + max(speed_over, 0.0) + _SPEED_EXTRA, 0.09)
         if joint_fix:
             joint_backoff = min(joint_backoff + 1.5 * max(-(gap or 0.0), 0.0) + _JOINT_EXTRA, 0.09)
+        config = ocp.config
         if (drift or sweep) and verdict.refinements < MAX_REFINEMENTS:
-            ocp = ocp_for(ocp.structure, replace(ocp.config, N=2 * ocp.N))
-            guess = ocp.resampled(solution)
+            config = replace(config, N=2 * ocp.N)
+            guess = ocp_for(ocp.structure, config).resampled(solution)
             verdict.refinements += 1
             verdict.repairs.append(f"N={ocp.N}")
         elif (speed_fix or joint_fix) and retries < BACKOFF_RETRIES:
@@ -367,12 +386,8 @@ def _verified(ocp: MinTimeOCP, problem: Problem, solution: OCPSolution, clock: _
             verdict.repairs.append("backoff")
         else:  # nothing known helps
             break
-        retry = ocp.solve(
-            problem,
-            guess,
-            speed_backoff=speed_backoff,
-            joint_backoff=joint_backoff,
-            deadline=clock.deadline,
+        ocp, retry = _solved(
+            problem, guess, config, clock, speed_backoff=speed_backoff, joint_backoff=joint_backoff
         )
         verdict.iterations += retry.trajectory.iterations
         verdict.speed_backoff, verdict.joint_backoff = speed_backoff, joint_backoff

@@ -28,6 +28,10 @@ class OCPConfig:
     #: simulation's drift from the collocation states are far below it; ``solve`` widens it
     #: by what the verifier measures between nodes if that is ever more
     joint_backoff: float = 1e-5
+    #: solve without the body's rows first and add them only where the answer cuts the
+    #: body's clearance (`armtraj.ocp.transcription.solve_body_lazily`): the same optima,
+    #: a third of the time
+    lazy_body: bool = True
 
     def __post_init__(self) -> None:
         if self.N < 2 or self.substeps < 1 or self.body_points < 2:

@@ -48,7 +48,7 @@ from armtraj.geometry import circle_gaps, keeps_clearance
 from armtraj.ocp.exact import solve
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
-from armtraj.ocp.transcription import MinTimeOCP
+from armtraj.ocp.transcription import MinTimeOCP, solve_body_lazily
 from armtraj.planner.path import PathConfig, clear_path, fit_path
 from armtraj.planner.projection import Projector, stretched
 from armtraj.planner.result import PlanRecord, Rejected
@@ -157,13 +157,12 @@ class Planner:
         self._retimers: dict[Any, Retimer] = {}
 
     # -- building blocks, cached per structure ---------------------------------------------
-    def _ocp(self, problem: Problem) -> MinTimeOCP:
-        key = Structure.of(problem)
-        if key not in self._ocps:
-            self._ocps[key] = MinTimeOCP(
-                key, self.ocp_config, max_iter=self.config.refine_iterations, **REFINE_IPOPT
+    def _ocp(self, structure: Structure) -> MinTimeOCP:
+        if structure not in self._ocps:
+            self._ocps[structure] = MinTimeOCP(
+                structure, self.ocp_config, max_iter=self.config.refine_iterations, **REFINE_IPOPT
             )
-        return self._ocps[key]
+        return self._ocps[structure]
 
     def _checker(self, problem: Problem) -> FastChecker:
         key = replace(problem.arm, joint_limits=None)
@@ -182,7 +181,7 @@ class Planner:
         # circle count (built from whichever OCP of that arm comes first).
         key = replace(problem.arm, joint_limits=None)
         if key not in self._projectors:
-            self._projectors[key] = Projector(self._ocp(problem))
+            self._projectors[key] = Projector(self._ocp(Structure.of(problem)))
         return self._projectors[key]
 
     # -- stages -----------------------------------------------------------------------------
@@ -408,7 +407,8 @@ class Planner:
         # Circles far from the path cannot become active in a few iterations: refine without
         # them (a smaller NLP); the check sees them all.
         near = _near_circles(problem, projected.q, self.config.prune_distance)
-        refined = replace(self._ocp(near).solve(near, projected).trajectory, method="refined")
+        _, solution = solve_body_lazily(self._ocp, near, projected, lazy=self.ocp_config.lazy_body)
+        refined = replace(solution.trajectory, method="refined")
         stages["refine_s"] = stages.get("refine_s", 0.0) + time.perf_counter() - t0
         refined_report = self._timed_check(problem, refined, stages)
         tried = found.tried + 1
