@@ -86,7 +86,9 @@ def test_narrow_bump_between_check_points_is_rejected():
             "circles": [[0.0, 0.1886, 0.039]],
         }
     )
-    traj = _within_speed_limits(problem, solve(problem, config=OCPConfig(N=50), check=False))
+    # The bump is placed on this motion (the one solved with the body's rows from the start).
+    config = OCPConfig(N=50, lazy_body=False)
+    traj = _within_speed_limits(problem, solve(problem, config=config, check=False))
     P = 401
     q, _ = _dense(problem, traj, P)
     x0, w, depth = 0.178, 1.5e-3, 1e-2
