@@ -506,8 +506,9 @@ def solve_body_lazily(
     """`MinTimeOCP.solve` for a task with a body, its rows added only where they are needed.
 
     The body's rows are half the NLP's constraints and seldom active at an optimum, yet they
-    cost IPOPT most of its iterations (3.6x the time of the solve without them, measured over
-    30 cold starts with the same t_f on every one). So the task is solved without them first;
+    cost IPOPT most of its iterations (IPOPT alone took 3.6x the time with them over 30 cold
+    starts of hera-reach tasks, the same t_f on every one; `bench/bench_exact.py` times the
+    whole `solve`). So the task is solved without them first;
     an answer that keeps the body's clearance at every node is a KKT point of the whole NLP
     too (the left-out rows hold, with zero multipliers). Otherwise it is solved again with
     them, warm from that answer. Returns the OCP that gave the answer (its repairs must use
