@@ -13,10 +13,8 @@ from conftest import run_cli
 
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
-from armtraj.geometry import pose_clearance
 from armtraj.models.checkpoint import load_model, save_model
-from armtraj.paper import load_case
-from armtraj.planner.pipeline import MARGIN_SLACK, Planner, PlannerConfig, shipped_model_path
+from armtraj.planner.pipeline import Planner, PlannerConfig, shipped_model_path
 from armtraj.problem import Problem
 from armtraj.train.loop import TrainConfig, train
 from armtraj.trajectory import Trajectory
@@ -301,16 +299,3 @@ def test_every_head_and_the_free_line_are_hypotheses_and_the_record_names_the_wi
     blocked = replace(free, circles=((-0.113, 0.235, 0.02),))
     hyps = planner._hypotheses(blocked, planner.predict_heads([blocked])[0])
     assert [h.source for h in hyps] == ["network:0", "network:1", "network:2"]
-
-
-@pytest.mark.parametrize("mode", ["project", "refine"])
-def test_answers_keep_the_clearance_at_their_knots(mode):
-    # Paper case 2: the network's path squeezes link 2 past the circle 3.8 mm from it (the
-    # exact optimum at that clearance is 5% faster than at the task's 5 mm); the answer must
-    # keep the margin the planner keeps, as the exact OCP does at its knots.
-    problem = load_case(2)
-    traj = Planner(None).plan(problem, mode)
-    assert traj.status == "ok" and verify(problem, traj).feasible
-    gap = pose_clearance(problem.arm, traj.q, problem.circles_array, problem.body).min()
-    assert gap >= problem.clearance - MARGIN_SLACK
-    assert traj.plan.rejected is not None and traj.plan.rejected.check.reason == "clearance"

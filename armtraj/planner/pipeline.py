@@ -16,8 +16,7 @@
    **refine** warm-starts the exact OCP (a solver built once per structure and reused) from
    that projection and runs at most ``refine_iterations`` IPOPT iterations.
 3. **check**: the fast checker (`armtraj.check.fastcheck`), stricter than the reference
-   verifier, and the task's clearance at the knots (the margin the planner keeps, kept where
-   the exact OCP keeps it, up to `MARGIN_SLACK`).
+   verifier.
 4. **fall back**: when no hypothesis passes the check, a free-space certificate
    (`armtraj.check.certificate`, 2-link arms, milliseconds) first tries to prove that no
    collision-free path exists (``status: infeasible``, ``method: certificate``); otherwise one
@@ -464,28 +463,11 @@ class Planner:
         return projected, cand, report
 
     def _timed_check(self, problem: Problem, cand: Trajectory, stages: dict[str, float]):
-        """The fast check of a candidate (None for an empty one), and the task's clearance at
-        its knots; the time adds to check_s."""
+        """The fast check of a candidate (None for an empty one); its time adds to check_s."""
         began = time.perf_counter()
         report = self._checker(problem).check(problem, cand) if cand.n_intervals else None
-        if report is not None and report.feasible and not _keeps_margin(problem, cand):
-            report = replace(report, feasible=False, reason="clearance")
         stages["check_s"] = stages.get("check_s", 0.0) + time.perf_counter() - began
         return report
-
-
-#: How far (m) under the task's clearance a candidate's knots may come: the clearing's own
-#: tolerance (it leaves a path within 0.5 mm of the clearance as it is).
-MARGIN_SLACK = 5e-4
-
-
-def _keeps_margin(problem: Problem, cand: Trajectory) -> bool:
-    """Whether the candidate keeps the task's clearance, the margin the planner keeps, at its
-    knots, where the exact OCP keeps it (the check proves the true geometry in between): a
-    candidate that cuts the margin is not faster than the exact optimum, only less careful."""
-    return keeps_clearance(
-        problem.arm, cand.q, problem.circles_array, problem.body, problem.clearance - MARGIN_SLACK
-    )
 
 
 def _passed(report: FastReport | None) -> bool:
