@@ -155,6 +155,14 @@ class TaskSolver:
             return failed_record(self.job, index, f"task draw: {err}", time.perf_counter() - began)
         # the answer is `solve`'s whatever the modes; with one start it is the only mode
         traj, modes = solve_modes(problem, self.job.starts, config=self.ocp_config)
+        if len(traj.t) and traj.n_intervals != self.job.intervals:
+            # Repaired on a finer grid (N doubled to pass the verifier): a record holds the
+            # job's N intervals, and a resampled trajectory would not be the verified one.
+            why = (
+                f"answered on N={traj.n_intervals}, finer than the dataset's "
+                f"N={self.job.intervals}: not stored ({traj.status}: {traj.message})"
+            )
+            return failed_record(self.job, index, why, time.perf_counter() - began)
         report = verify(problem, traj)
         wall = time.perf_counter() - began
         has_traj = len(traj.t) > 0
