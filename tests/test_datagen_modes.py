@@ -126,3 +126,24 @@ def test_a_v1_dataset_reads_with_its_solution_as_its_one_mode(job, modes_store, 
     # resuming it with this armtraj would mix layouts: refused, clearly
     with pytest.raises(store.StoreError, match="armtraj.dataset/1"):
         run_job(root, job, RunOptions(workers=1, progress="none"))
+
+
+def test_an_answer_on_a_finer_grid_is_a_failed_record_not_a_crash(job, monkeypatch):
+    # The exact solver doubles N to repair an answer the verifier rejects; a record holds the
+    # job's N, so such an answer is recorded as failed (with why), and the job goes on.
+    from armtraj.datagen import records
+    from armtraj.trajectory import Trajectory
+
+    finer = 2 * job.intervals
+    answer = Trajectory(
+        t=np.linspace(0.0, 1.0, finer + 1),
+        q=np.zeros((finer + 1, 2)),
+        qd=np.zeros((finer + 1, 2)),
+        tau=np.zeros((finer, 2)),
+        status="ok",
+        method="exact",
+    )
+    monkeypatch.setattr(records, "solve_modes", lambda *args, **kwargs: (answer, [answer]))
+    rec = records.TaskSolver(job).record(0)
+    assert rec["status"] == "failed"
+    assert f"N={finer}, finer than the dataset's N={job.intervals}" in rec["message"]
