@@ -36,7 +36,7 @@ from armtraj.paper import PAPER_CASES, load_case
 from armtraj.planner.pipeline import MODES, Planner, PlannerConfig
 from armtraj.trajectory import STATUSES
 
-REJECTION_REASONS = ("speed", "circle", "body", "goal", "torque", "diverged")
+REJECTION_REASONS = ("speed", "circle", "body", "goal", "torque", "diverged", "clearance")
 #: What gave the planner's answer: its first candidate, the rescue from a grid path, the
 #: infeasibility certificate, the exact fallback, or nothing (a failed candidate, no fallback).
 ANSWERS = ("candidate", "rescue", "certificate", "fallback", "none")

@@ -13,8 +13,10 @@ from conftest import run_cli
 
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
+from armtraj.geometry import pose_clearance
 from armtraj.models.checkpoint import load_model, save_model
-from armtraj.planner.pipeline import Planner, PlannerConfig, shipped_model_path
+from armtraj.paper import load_case
+from armtraj.planner.pipeline import MARGIN_SLACK, Planner, PlannerConfig, shipped_model_path
 from armtraj.problem import Problem
 from armtraj.train.loop import TrainConfig, train
 from armtraj.trajectory import Trajectory
@@ -299,3 +301,31 @@ def test_every_head_and_the_free_line_are_hypotheses_and_the_record_names_the_wi
     blocked = replace(free, circles=((-0.113, 0.235, 0.02),))
     hyps = planner._hypotheses(blocked, planner.predict_heads([blocked])[0])
     assert [h.source for h in hyps] == ["network:0", "network:1", "network:2"]
+
+
+@pytest.mark.parametrize("mode", ["project", "refine"])
+def test_answers_keep_the_clearance_at_their_knots(mode):
+    # Paper case 2: the network's path takes the tool past the circle 3.8 mm from it (the
+    # exact optimum at that clearance is 5% faster than at the task's 5 mm); the answer must
+    # keep the margin the planner keeps, as the exact OCP does at its knots.
+    problem = load_case(2)
+    traj = Planner(None).plan(problem, mode)
+    assert traj.status == "ok" and verify(problem, traj).feasible
+    gap = pose_clearance(problem.arm, traj.q, problem.circles_array, problem.body).min()
+    assert gap >= problem.clearance - MARGIN_SLACK
+
+
+def test_a_candidate_that_cuts_the_margin_is_cleared_again():
+    # Without the margin rounds every hypothesis of paper case 2 cuts the clearance at a
+    # knot and is rejected for it (the true geometry would pass); with them, the network's
+    # path is cleared again on denser samples and passes.
+    problem = load_case(2)
+    strict = Planner(None, PlannerConfig(fallback=False, margin_rounds=0)).plan(problem, "project")
+    assert strict.status == "failed" and "clearance" in strict.message
+    assert verify(problem, replace(strict, status="ok")).feasible  # only the margin is cut
+    kept = Planner(None, PlannerConfig(fallback=False)).plan(problem, "project")
+    assert kept.status == "ok" and kept.plan.source.startswith("network")
+    gap = pose_clearance(problem.arm, kept.q, problem.circles_array, problem.body).min()
+    assert gap >= problem.clearance - MARGIN_SLACK
+    with pytest.raises(ValueError, match="margin_rounds"):
+        PlannerConfig(margin_rounds=-1)

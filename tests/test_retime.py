@@ -137,6 +137,12 @@ def test_clearing_pushes_a_path_out_of_a_circle_it_cuts_and_leaves_a_clear_one_a
     np.testing.assert_array_equal(
         clear_path(path, problem.arm, far, problem.clearance, cfg).c, path.c
     )
+    # a target per link and circle: 12 mm for the tool's link, nothing asked of link 1
+    target = np.array([[0.0], [0.012]])
+    farther = clear_path(path, problem.arm, circles, target, cfg)
+    gaps = circle_gaps(problem.arm, farther(s), circles).min(axis=0)
+    assert gaps[1, 0] >= 0.012 - 2 * cfg.clear_tolerance
+    assert gaps[1, 0] > circle_gaps(problem.arm, cleared(s), circles).min() + 0.004
 
 
 def test_clearing_the_optimal_path_keeps_its_time():

@@ -78,11 +78,16 @@ def _fit_operator(samples: int, m: int, speed_weight: float):
 
 
 def clear_path(
-    path: BSpline, arm: Arm, circles: np.ndarray, clearance: float, config: PathConfig
+    path: BSpline,
+    arm: Arm,
+    circles: np.ndarray,
+    clearance: float | np.ndarray,
+    config: PathConfig,
 ) -> BSpline:
     """The path with its interior coefficients moved until every sampled pose clears every
     circle by ``clearance`` (up to ``config.clear_tolerance``); the ends stay pinned.
-    Unchanged when it already does.
+    Unchanged when it already does. ``clearance`` is one number or one per link and circle,
+    shape (n, C): the planner raises it where a finished candidate came too close.
 
     Each Gauss-Newton step constrains only the deepest sample of each violated stretch (the
     local minima of each link's gap to each circle: neighbouring samples give near-parallel
@@ -96,7 +101,8 @@ def clear_path(
     basis = _basis_at(tuple(path.t), config.clear_samples)
     B0 = basis[:, 2 : m - 2]  # the free coefficients' columns
     ctrl = np.array(path.c, float)
-    if circle_gaps(arm, basis @ ctrl, circles).min() >= clearance - config.clear_tolerance:
+    clearance = np.broadcast_to(np.asarray(clearance, float), (arm.n, len(circles)))
+    if np.all(circle_gaps(arm, basis @ ctrl, circles) >= clearance - config.clear_tolerance):
         return path  # most paths: clear already, no gradient needed
     inverse = _bending_inverse(m, ctrl.shape[1], config.clear_stiffness)
     for _ in range(config.clear_iterations):

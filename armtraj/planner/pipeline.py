@@ -5,18 +5,23 @@
 1. **predict**: the network maps the task to trajectories on the OCP grid, one per head (one
    forward pass; heads ordered by the network's own score).
 2. **raw** returns the best-scored head's prediction as it is (its t_f and torques).
-   **project** plans several *hypotheses* (paths) and keeps the first that passes: every
+   **project** plans several *hypotheses* (paths) and keeps the fastest that passes: every
    network head, the straight joint-space line where it is free, optionally the shortest
    paths of a joint-space grid. Each path is fitted with a smooth spline, bent out of the
    circles it cuts (`armtraj.planner.path`) and retimed time-optimally within the torque,
    speed and tool-speed limits (`armtraj.planner.retime`); then, in order of retimed t_f,
    made dynamically exact by a Gauss-Newton projection (minimum-norm steps onto the
    collocation equations and boundary conditions, t_f fixed, stretched where the check finds
-   the speed above its limit between knots) and checked, until one passes.
+   the speed above its limit between knots) and checked. A path whose projected knots cut
+   the task's clearance is cleared again, farther out, and projected again
+   (``margin_rounds``); the next hypothesis is projected while it could still be faster than
+   the fastest that passed (`WORTH_PROJECTING`).
    **refine** warm-starts the exact OCP (a solver built once per structure and reused) from
-   that projection and runs at most ``refine_iterations`` IPOPT iterations.
+   that projection and runs at most ``refine_iterations`` IPOPT iterations; an iterate whose
+   speed bulges over its limit between nodes is stretched and projected like a candidate.
 3. **check**: the fast checker (`armtraj.check.fastcheck`), stricter than the reference
-   verifier.
+   verifier, and the task's clearance at the knots (the margin the planner keeps, kept where
+   the exact OCP keeps it, up to `MARGIN_SLACK`).
 4. **fall back**: when no hypothesis passes the check, a free-space certificate
    (`armtraj.check.certificate`, 2-link arms, milliseconds) first tries to prove that no
    collision-free path exists (``status: infeasible``, ``method: certificate``); otherwise one
@@ -41,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.interpolate import BSpline
 
 from armtraj.check.certificate import CertifyConfig, proves_disconnected
 from armtraj.check.fastcheck import FastChecker, FastReport
@@ -101,11 +107,16 @@ class PlannerConfig:
     #: shortest paths of the rescue's joint-space grid planned as hypotheses too (about 10 ms
     #: for the grid: off by default, the rescue uses it when every hypothesis fails)
     grid_paths: int = 0
-    #: hypotheses projected and checked, in order of their retimed t_f, until one passes
+    #: hypotheses projected and checked at most, in order of their retimed t_f
     projections: int = 3
     torch_threads: int = 1  #: the network is small: threads cost more than they save
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
+    #: rounds of clearing again, farther out, a path whose projected knots cut the margin
+    margin_rounds: int = 2
+    #: path samples of the clearing in those rounds: the first clearing's samples missed
+    #: the closest pass, so these are denser
+    margin_samples: int = 256
     #: wall-clock budget (s) of one plan call; the exact fallback gets what is left, and past
     #: it the answer is an honest failure that says so (None: no bound)
     time_budget_s: float | None = 10.0
@@ -121,6 +132,8 @@ class PlannerConfig:
             raise ValueError("PlannerConfig: heads must be positive (or None), grid_paths >= 0")
         if self.projections < 1:
             raise ValueError("PlannerConfig.projections: at least 1")
+        if self.margin_rounds < 0 or self.margin_samples < 2:
+            raise ValueError("PlannerConfig: margin_rounds >= 0, margin_samples >= 2")
         if not 1.0 <= self.project_stretch < 1.2:
             raise ValueError("PlannerConfig.project_stretch: must be in [1, 1.2)")
 
@@ -374,26 +387,43 @@ class Planner:
         stages: dict[str, float],
     ) -> _Candidate:
         """The mode's candidate from several hypotheses: each path fitted, cleared and
-        retimed; then, in order of retimed t_f, projected and checked until one passes (at
-        most ``projections``); in refine mode the one that passed is refined."""
+        retimed; then, in order of retimed t_f, projected and checked (at most
+        ``projections``) while the next could be faster than the fastest that passed; in
+        refine mode the winner is refined."""
         t0 = time.perf_counter()
-        timed = [(self._retimed(problem, h.guess), h) for h in hypotheses]
+        timed = []
+        for h in hypotheses:
+            path = self._cleared(problem, h.guess, problem.clearance, self.config.path)
+            timed.append((self._retimer(problem).retime(problem, path, self.param.N), path, h))
         # The retimed t_f is what the projection keeps (up to its speed stretch): the order
         # of the final t_f. A path with no timing within the limits goes last, unretimed.
-        timed.sort(key=lambda pair: math.inf if pair[0] is None else pair[0].t_f)
+        timed.sort(key=lambda item: math.inf if item[0] is None else item[0].t_f)
         stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
         first: tuple[Guess, _Candidate] | None = None
-        for rank, (retimed, hyp) in enumerate(timed[: self.config.projections]):
-            projected, cand, report = self._project(problem, retimed or hyp.guess, stages)
-            found = _Candidate(
-                cand, report, tried=rank + 1, source=hyp.source, hypotheses=len(hypotheses)
-            )
+        best: tuple[Guess, _Candidate] | None = None
+        tried = 0
+        for retimed, path, hyp in timed[: self.config.projections]:
+            if best is not None and (
+                retimed is None or retimed.t_f * WORTH_PROJECTING >= best[1].trajectory.t_f
+            ):
+                break  # a passed candidate is about as fast as this path can become
+            tried += 1
+            if retimed is None:
+                projected, cand, report = self._project(problem, hyp.guess, stages)
+            else:
+                projected, cand, report = self._project_keeping_margin(
+                    problem, path, retimed, stages
+                )
+            found = _Candidate(cand, report, source=hyp.source, hypotheses=len(hypotheses))
             first = first or (projected, found)
-            if found.passed:
-                break
+            # Keeping the margin can slow a path down past the next one's retimed t_f: the
+            # next is tried too, and the fastest that passes wins.
+            if found.passed and (best is None or cand.t_f < best[1].trajectory.t_f):
+                best = (projected, found)
         assert first is not None
-        if not found.passed:  # go on from the most promising hypothesis
-            projected, found = first[0], replace(first[1], tried=found.tried)
+        # none passed: go on from the most promising hypothesis
+        projected, found = best or first
+        found = replace(found, tried=tried)
         if mode != "refine":
             return found
         return self._refined(problem, projected, found, stages)
@@ -411,6 +441,18 @@ class Planner:
         refined = replace(solution.trajectory, method="refined")
         stages["refine_s"] = stages.get("refine_s", 0.0) + time.perf_counter() - t0
         refined_report = self._timed_check(problem, refined, stages)
+        if refined_report is not None and refined_report.reason == "speed":
+            # IPOPT holds the speed limits at the collocation nodes, and between them the
+            # speed can bulge over: stretched by the excess and projected, like a candidate.
+            t = solution.trajectory
+            ratio = refined_report.speed_ratio
+            iterate = Guess(t.t_f, t.q, t.qd, t.tau, nodes=solution.nodes)
+            refined = replace(
+                _trajectory(self._within_speed(problem, iterate, ratio, stages), "refined"),
+                message=f"{t.message}; stretched by the speed bound {ratio:.5f}",
+                iterations=t.iterations,
+            )
+            refined_report = self._timed_check(problem, refined, stages)
         tried = found.tried + 1
         # Keep the projection when the refined iterate fails the check or is slower (an
         # iteration cap can end IPOPT anywhere).
@@ -427,12 +469,44 @@ class Planner:
             why = f"{refined.message}; the check rejects it: {refined_report.reason}"
         return replace(found, iterations=refined.iterations, tried=tried, refine_rejected=why)
 
-    def _retimed(self, problem: Problem, guess: Guess) -> Guess | None:
-        """The guess's path fitted, cleared of circles and retimed (None: no timing)."""
-        cfg = self.config
-        path = fit_path(guess, cfg.path)
-        path = clear_path(path, problem.arm, problem.circles_array, problem.clearance, cfg.path)
-        return self._retimer(problem).retime(problem, path, self.param.N)
+    def _cleared(
+        self, problem: Problem, guess: Guess | BSpline, clearance, config: PathConfig
+    ) -> BSpline:
+        """The guess's path (or a path) fitted and cleared of circles by ``clearance``."""
+        path = guess if isinstance(guess, BSpline) else fit_path(guess, config)
+        return clear_path(path, problem.arm, problem.circles_array, clearance, config)
+
+    def _project_keeping_margin(
+        self, problem: Problem, path: BSpline, retimed: Guess, stages: dict[str, float]
+    ):
+        """Projection and check of a retimed path, kept to the task's clearance at its knots.
+
+        Where the projected knots come closer to a circle than the clearance, the path is
+        cleared again on denser samples (``margin_samples``: the first clearing's missed the
+        closest pass), and in later rounds with that link's and circle's target raised by
+        what the projection still took off; then retimed and projected (``margin_rounds``
+        times at most). Returns what `_project` does."""
+        arm, circles = problem.arm, problem.circles_array
+        target = np.full((arm.n, len(problem.circles)), problem.clearance)
+        dense = replace(self.config.path, clear_samples=self.config.margin_samples)
+        for round_ in range(self.config.margin_rounds + 1):
+            projected, cand, report = self._project(problem, retimed, stages)
+            if report is None or report.reason != "clearance":
+                break
+            short = problem.clearance - circle_gaps(arm, cand.q, circles).min(axis=0)
+            # the body's margin: the clearing does not move a path off the body
+            if round_ == self.config.margin_rounds or not np.any(short > MARGIN_SLACK):
+                break
+            t0 = time.perf_counter()
+            if round_ > 0:
+                target = target + np.maximum(short, 0.0)
+            path = self._cleared(problem, path, target, dense)
+            again = self._retimer(problem).retime(problem, path, self.param.N)
+            stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
+            if again is None:
+                break
+            retimed = again
+        return projected, cand, report
 
     def _project(self, problem: Problem, retimed: Guess, stages: dict[str, float]):
         """Projection and check of a retimed guess (with one speed repair): the projected
@@ -447,27 +521,56 @@ class Planner:
         cand = _trajectory(projected, "projected")
         report = self._timed_check(problem, cand, stages)
         if report is not None and report.reason == "speed":
-            # The speed rose above its limit between knots: stretch t_f by the excess.
-            t2 = time.perf_counter()
-            stretch = report.speed_ratio / (1 - 2e-3)
-            projected = projector.project_within_limits(
-                problem,
-                stretched(projected, stretch),
-                1.0,
-                cfg.project_iterations,
-                cfg.speed_rounds,
-            )
+            projected = self._within_speed(problem, projected, report.speed_ratio, stages)
             cand = _trajectory(projected, "projected")
-            stages["project_s"] += time.perf_counter() - t2
             report = self._timed_check(problem, cand, stages)
         return projected, cand, report
 
+    def _within_speed(
+        self, problem: Problem, guess: Guess, ratio: float, stages: dict[str, float]
+    ) -> Guess:
+        """A trajectory whose speed rose above its limit between knots (by ``ratio``, the
+        check's bound), stretched in time by the excess and projected again."""
+        cfg = self.config
+        began = time.perf_counter()
+        projected = self._projector(problem).project_within_limits(
+            problem,
+            stretched(guess, ratio / (1 - 2e-3)),
+            1.0,
+            cfg.project_iterations,
+            cfg.speed_rounds,
+        )
+        stages["project_s"] = stages.get("project_s", 0.0) + time.perf_counter() - began
+        return projected
+
     def _timed_check(self, problem: Problem, cand: Trajectory, stages: dict[str, float]):
-        """The fast check of a candidate (None for an empty one); its time adds to check_s."""
+        """The fast check of a candidate (None for an empty one), and the task's clearance at
+        its knots; the time adds to check_s."""
         began = time.perf_counter()
         report = self._checker(problem).check(problem, cand) if cand.n_intervals else None
+        if report is not None and report.feasible and not _keeps_margin(problem, cand):
+            report = replace(report, feasible=False, reason="clearance")
         stages["check_s"] = stages.get("check_s", 0.0) + time.perf_counter() - began
         return report
+
+
+#: After a candidate passed, the next hypothesis is projected only if its retimed t_f is this
+#: factor faster (the projection keeps a retimed t_f to within its stretch; keeping the margin
+#: can slow a path by more).
+WORTH_PROJECTING = 1.01
+
+#: How far (m) under the task's clearance a candidate's knots may come: the clearing's own
+#: tolerance (it leaves a path within 0.5 mm of the clearance as it is).
+MARGIN_SLACK = 5e-4
+
+
+def _keeps_margin(problem: Problem, cand: Trajectory) -> bool:
+    """Whether the candidate keeps the task's clearance, the margin the planner keeps, at its
+    knots, where the exact OCP keeps it (the check proves the true geometry in between): a
+    candidate that cuts the margin is not faster than the exact optimum, only less careful."""
+    return keeps_clearance(
+        problem.arm, cand.q, problem.circles_array, problem.body, problem.clearance - MARGIN_SLACK
+    )
 
 
 def _passed(report: FastReport | None) -> bool:
