@@ -16,7 +16,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 
 from armtraj.arm import Arm
-from armtraj.geometry import circle_gaps, circle_gaps_with_gradient
+from armtraj.geometry import Body, body_gaps, circle_gaps, circle_gaps_with_gradient
 from armtraj.trajectory import Guess
 
 
@@ -83,11 +83,13 @@ def clear_path(
     circles: np.ndarray,
     clearance: float | np.ndarray,
     config: PathConfig,
+    body: Body | None = None,
 ) -> BSpline:
     """The path with its interior coefficients moved until every sampled pose clears every
-    circle by ``clearance`` (up to ``config.clear_tolerance``); the ends stay pinned.
-    Unchanged when it already does. ``clearance`` is one number or one per link and circle,
-    shape (n, C): the planner raises it where a finished candidate came too close.
+    circle, and ``body`` if given, by ``clearance`` (up to ``config.clear_tolerance``); the
+    ends stay pinned. Unchanged when it already does. ``clearance`` is one number or one per
+    link and obstacle (the circles, then the body), shape (n, C) or (n, C + 1): the planner
+    raises it where a finished candidate came too close.
 
     Each Gauss-Newton step constrains only the deepest sample of each violated stretch (the
     local minima of each link's gap to each circle: neighbouring samples give near-parallel
@@ -95,18 +97,20 @@ def clear_path(
     bending (second differences of the coefficients), so the path bends smoothly around the
     circle instead of growing a bump that the retiming must slow down for."""
     circles = np.asarray(circles, float).reshape(-1, 3)
-    if not len(circles) or config.clear_iterations == 0:
+    if not (len(circles) or body is not None) or config.clear_iterations == 0:
         return path
     m = len(path.c)
     basis = _basis_at(tuple(path.t), config.clear_samples)
     B0 = basis[:, 2 : m - 2]  # the free coefficients' columns
     ctrl = np.array(path.c, float)
-    clearance = np.broadcast_to(np.asarray(clearance, float), (arm.n, len(circles)))
-    if np.all(circle_gaps(arm, basis @ ctrl, circles) >= clearance - config.clear_tolerance):
+    obstacles = len(circles) + (body is not None)
+    clearance = np.broadcast_to(np.asarray(clearance, float), (arm.n, obstacles))
+    low = clearance - config.clear_tolerance
+    if np.all(obstacle_gaps(arm, basis @ ctrl, circles, body) >= low):
         return path  # most paths: clear already, no gradient needed
     inverse = _bending_inverse(m, ctrl.shape[1], config.clear_stiffness)
     for _ in range(config.clear_iterations):
-        gaps, grad = circle_gaps_with_gradient(arm, basis @ ctrl, circles)
+        gaps, grad = _obstacle_gaps_with_gradient(arm, basis @ ctrl, circles, body)
         need = clearance - gaps  # (S, n, C)
         if not np.any(need > config.clear_tolerance):
             break
@@ -125,6 +129,38 @@ def clear_path(
         step *= min(1.0, config.clear_step / max(float(np.max(np.abs(step))), 1e-12))
         ctrl[2 : m - 2] += step.reshape(m - 4, -1)
     return BSpline(path.t, ctrl, 3)
+
+
+def obstacle_gaps(arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | None) -> np.ndarray:
+    """Every link's gap to every circle and then to the body if given: (S, n, C [+ 1])."""
+    gaps = circle_gaps(arm, q, circles) if len(circles) else np.zeros(q.shape + (0,))
+    if body is None:
+        return gaps
+    return np.concatenate([gaps, body_gaps(arm, q, body)[..., None]], axis=-1)
+
+
+def _obstacle_gaps_with_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray, body):
+    """`obstacle_gaps` and its gradient with respect to q, (S, n, C [+ 1], n): the circles'
+    exact, the body's by central differences (its gap is piecewise: a profile over x)."""
+    if len(circles):
+        gaps, grad = circle_gaps_with_gradient(arm, q, circles)
+    else:
+        gaps, grad = np.zeros(q.shape + (0,)), np.zeros(q.shape + (0, q.shape[1]))
+    if body is None:
+        return gaps, grad
+    step = 1e-6
+    shifts = step * np.eye(q.shape[1])
+    with np.errstate(invalid="ignore"):  # inf - inf where a link has no point over the profile
+        body_grad = np.stack(
+            [
+                (body_gaps(arm, q + e, body) - body_gaps(arm, q - e, body)) / (2 * step)
+                for e in shifts
+            ],
+            axis=-1,
+        )  # (S, n, n)
+    body_grad = np.nan_to_num(body_grad, nan=0.0, posinf=0.0, neginf=0.0)
+    gaps = np.concatenate([gaps, body_gaps(arm, q, body)[..., None]], axis=-1)
+    return gaps, np.concatenate([grad, body_grad[:, :, None, :]], axis=2)
 
 
 @lru_cache(maxsize=16)

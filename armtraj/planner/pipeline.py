@@ -55,7 +55,7 @@ from armtraj.ocp.exact import solve
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.ocp.transcription import MinTimeOCP, solve_body_lazily
-from armtraj.planner.path import PathConfig, clear_path, fit_path
+from armtraj.planner.path import PathConfig, clear_path, fit_path, obstacle_gaps
 from armtraj.planner.projection import Projector, stretched
 from armtraj.planner.result import PlanRecord, Rejected
 from armtraj.planner.retime import RetimeConfig, Retimer
@@ -113,7 +113,7 @@ class PlannerConfig:
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
     #: rounds of clearing again, farther out, a path whose projected knots cut the margin
-    margin_rounds: int = 2
+    margin_rounds: int = 3
     #: path samples of the clearing in those rounds: the first clearing's samples missed
     #: the closest pass, so these are denser
     margin_samples: int = 256
@@ -486,21 +486,26 @@ class Planner:
         closest pass), and in later rounds with that link's and circle's target raised by
         what the projection still took off; then retimed and projected (``margin_rounds``
         times at most). Returns what `_project` does."""
-        arm, circles = problem.arm, problem.circles_array
-        target = np.full((arm.n, len(problem.circles)), problem.clearance)
-        dense = replace(self.config.path, clear_samples=self.config.margin_samples)
+        arm, circles, body = problem.arm, problem.circles_array, problem.body
+        obstacles = len(problem.circles) + (body is not None)
+        target = np.full((arm.n, obstacles), problem.clearance)
+        # the first clearing's samples missed the closest pass: denser ones, held to the
+        # target itself, with the body among the obstacles
+        dense = replace(
+            self.config.path, clear_samples=self.config.margin_samples, clear_tolerance=0.0
+        )
         for round_ in range(self.config.margin_rounds + 1):
             projected, cand, report = self._project(problem, retimed, stages)
             if report is None or report.reason != "clearance":
                 break
-            short = problem.clearance - circle_gaps(arm, cand.q, circles).min(axis=0)
-            # the body's margin: the clearing does not move a path off the body
-            if round_ == self.config.margin_rounds or not np.any(short > MARGIN_SLACK):
+            if round_ == self.config.margin_rounds:
                 break
             t0 = time.perf_counter()
             if round_ > 0:
-                target = target + np.maximum(short, 0.0)
-            path = self._cleared(problem, path, target, dense)
+                short = problem.clearance - obstacle_gaps(arm, cand.q, circles, body).min(axis=0)
+                # aimed a slack beyond: the projection's drift varies from round to round
+                target = target + np.where(short > 0, short + MARGIN_SLACK, 0.0)
+            path = clear_path(path, arm, circles, target, dense, body)
             again = self._retimer(problem).retime(problem, path, self.param.N)
             stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
             if again is None:
