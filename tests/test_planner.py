@@ -13,7 +13,7 @@ from conftest import run_cli
 
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
-from armtraj.geometry import pose_clearance
+from armtraj.geometry import body_gaps, circle_gaps, pose_clearance
 from armtraj.models.checkpoint import load_model, save_model
 from armtraj.paper import load_case
 from armtraj.planner.pipeline import MARGIN_SLACK, Planner, PlannerConfig, shipped_model_path
@@ -329,3 +329,20 @@ def test_a_candidate_that_cuts_the_margin_is_cleared_again():
     assert gap >= problem.clearance - MARGIN_SLACK
     with pytest.raises(ValueError, match="margin_rounds"):
         PlannerConfig(margin_rounds=-1)
+
+
+def test_a_candidate_that_cuts_the_body_margin_is_cleared_off_the_body():
+    # hera-reach seed 0, task 131: the network's projected path keeps 5 mm from its circles
+    # but comes closer than that to the robot's top; the margin rounds clear it off the body.
+    problem = get_distribution("hera-reach").samples(0, 132)[131]
+    body_gap = lambda traj: body_gaps(problem.arm, traj.q, problem.body).min()  # noqa: E731
+    strict = Planner(None, PlannerConfig(fallback=False, margin_rounds=0))
+    heads = strict.predict_heads([problem])[0]
+    first = strict._best_candidate(problem, strict._hypotheses(problem, heads), "project", {})
+    assert not first.passed and first.report.reason == "clearance"
+    assert circle_gaps(problem.arm, first.trajectory.q, problem.circles_array).min() > 0.005
+    assert body_gap(first.trajectory) < problem.clearance - MARGIN_SLACK
+    kept = Planner(None, PlannerConfig(fallback=False)).plan(problem, "project")
+    assert kept.status == "ok" and kept.plan.source == "network:0"
+    assert verify(problem, kept).feasible
+    assert body_gap(kept) >= problem.clearance - MARGIN_SLACK
