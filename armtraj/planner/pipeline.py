@@ -487,13 +487,15 @@ class Planner:
         what the projection still took off; then retimed and projected (``margin_rounds``
         times at most). Returns what `_project` does."""
         arm, circles, body = problem.arm, problem.circles_array, problem.body
-        obstacles = len(problem.circles) + (body is not None)
-        target = np.full((arm.n, obstacles), problem.clearance)
+        C = len(problem.circles)
+        target = np.full((arm.n, C + 1), problem.clearance)  # the circles', then the body's
         # the first clearing's samples missed the closest pass: denser ones, held to the
-        # target itself, with the body among the obstacles
+        # target itself; the body among the obstacles once a knot came too close to it (its
+        # gaps cost a root search per sample: not where no knot is near it)
         dense = replace(
             self.config.path, clear_samples=self.config.margin_samples, clear_tolerance=0.0
         )
+        with_body = False
         for round_ in range(self.config.margin_rounds + 1):
             projected, cand, report = self._project(problem, retimed, stages)
             if report is None or report.reason != "clearance":
@@ -501,11 +503,16 @@ class Planner:
             if round_ == self.config.margin_rounds:
                 break
             t0 = time.perf_counter()
+            short = problem.clearance - obstacle_gaps(arm, cand.q, circles, body).min(axis=0)
+            short = np.pad(short, ((0, 0), (0, C + 1 - short.shape[1])))  # no body: no column
+            with_body = with_body or bool(np.any(short[:, C] > 0))
             if round_ > 0:
-                short = problem.clearance - obstacle_gaps(arm, cand.q, circles, body).min(axis=0)
                 # aimed a slack beyond: the projection's drift varies from round to round
                 target = target + np.where(short > 0, short + MARGIN_SLACK, 0.0)
-            path = clear_path(path, arm, circles, target, dense, body)
+            obstacles = C + with_body
+            path = clear_path(
+                path, arm, circles, target[:, :obstacles], dense, body if with_body else None
+            )
             again = self._retimer(problem).retime(problem, path, self.param.N)
             stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
             if again is None:
