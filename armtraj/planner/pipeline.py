@@ -393,7 +393,10 @@ class Planner:
         t0 = time.perf_counter()
         timed = []
         for h in hypotheses:
-            path = self._cleared(problem, h.guess, problem.clearance, self.config.path)
+            path = fit_path(h.guess, self.config.path)
+            path = clear_path(
+                path, problem.arm, problem.circles_array, problem.clearance, self.config.path
+            )
             timed.append((self._retimer(problem).retime(problem, path, self.param.N), path, h))
         # The retimed t_f is what the projection keeps (up to its speed stretch): the order
         # of the final t_f. A path with no timing within the limits goes last, unretimed.
@@ -469,23 +472,16 @@ class Planner:
             why = f"{refined.message}; the check rejects it: {refined_report.reason}"
         return replace(found, iterations=refined.iterations, tried=tried, refine_rejected=why)
 
-    def _cleared(
-        self, problem: Problem, guess: Guess | BSpline, clearance, config: PathConfig
-    ) -> BSpline:
-        """The guess's path (or a path) fitted and cleared of circles by ``clearance``."""
-        path = guess if isinstance(guess, BSpline) else fit_path(guess, config)
-        return clear_path(path, problem.arm, problem.circles_array, clearance, config)
-
     def _project_keeping_margin(
         self, problem: Problem, path: BSpline, retimed: Guess, stages: dict[str, float]
     ):
         """Projection and check of a retimed path, kept to the task's clearance at its knots.
 
-        Where the projected knots come closer to a circle than the clearance, the path is
-        cleared again on denser samples (``margin_samples``: the first clearing's missed the
-        closest pass), and in later rounds with that link's and circle's target raised by
-        what the projection still took off; then retimed and projected (``margin_rounds``
-        times at most). Returns what `_project` does."""
+        Where the projected knots come closer to a circle or the body than the clearance,
+        the path is cleared again on denser samples (``margin_samples``: the first clearing's
+        missed the closest pass), and in later rounds with each link's and obstacle's target
+        raised by what the projection still took off; then retimed and projected
+        (``margin_rounds`` times at most). Returns what `_project` does."""
         arm, circles, body = problem.arm, problem.circles_array, problem.body
         C = len(problem.circles)
         target = np.full((arm.n, C + 1), problem.clearance)  # the circles', then the body's
