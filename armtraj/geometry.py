@@ -7,7 +7,7 @@ samplers and the initial-guess planner. The OCP states the same conditions smoot
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import lru_cache
 
 import numpy as np
 
@@ -32,7 +32,7 @@ class Body:
 
     def max_height(self) -> float:
         """The profile's exact maximum on its x range (ends or stationary points)."""
-        return float(self._bin_maxima[0].max())
+        return float(_bin_maxima(self)[0].max())
 
     def max_abs_slope(self) -> float:
         """The exact maximum of |dy/dx| on the x range (ends or stationary points of y')."""
@@ -44,29 +44,13 @@ class Body:
         """An upper bound of the profile's height on each span [x0, x1] (clipped to its x
         range; x0 <= x1): the exact maximum over the bins the span touches."""
         lo, hi = self.x_range
-        table = self._bin_maxima
+        table = _bin_maxima(self)
         bins = table.shape[1]
         width = (hi - lo) / bins
         i0 = np.clip(((x0 - lo) / width).astype(int), 0, bins - 1)
         i1 = np.clip(((x1 - lo) / width).astype(int), 0, bins - 1)
         level = np.floor(np.log2(i1 - i0 + 1)).astype(int)
         return np.maximum(table[level, i0], table[level, i1 - (1 << level) + 1])
-
-    @cached_property
-    def _bin_maxima(self) -> np.ndarray:
-        """Sparse table of exact bin maxima: row k holds the maximum over bins i .. i+2^k-1
-        (a bin's maximum is at its ends or at a stationary point inside)."""
-        lo, hi = self.x_range
-        edges = np.linspace(lo, hi, _PROFILE_BINS + 1)
-        best = np.maximum(self.height(edges[:-1]), self.height(edges[1:]))
-        for x in self._stationary_points(np.asarray(self.poly, float)):
-            i = min(int((x - lo) / (hi - lo) * _PROFILE_BINS), _PROFILE_BINS - 1)
-            best[i] = max(best[i], float(self.height(x)))
-        table = [best]
-        while 2 ** len(table) <= _PROFILE_BINS:
-            prev, half = table[-1], 2 ** (len(table) - 1)
-            table.append(np.maximum(prev, np.append(prev[half:], np.full(half, -np.inf))))
-        return np.array(table)
 
     def _stationary_points(self, poly: np.ndarray) -> list[float]:
         """Real zeros of poly's derivative inside the x range."""
@@ -85,6 +69,27 @@ class Body:
 
 #: Bins of the profile's maximum table (`Body.max_height_between`).
 _PROFILE_BINS = 512
+
+
+@lru_cache(maxsize=64)
+def _bin_maxima(body: Body) -> np.ndarray:
+    """Sparse table of the profile's exact bin maxima: row k holds the maximum over bins
+    i .. i+2^k-1 (a bin's maximum is at its ends or at a stationary point inside). Cached by
+    the body's value: every task builds its own equal `Body`, and the table costs a
+    millisecond."""
+    lo, hi = body.x_range
+    edges = np.linspace(lo, hi, _PROFILE_BINS + 1)
+    best = np.maximum(body.height(edges[:-1]), body.height(edges[1:]))
+    for x in body._stationary_points(np.asarray(body.poly, float)):
+        i = min(int((x - lo) / (hi - lo) * _PROFILE_BINS), _PROFILE_BINS - 1)
+        best[i] = max(best[i], float(body.height(x)))
+    table = [best]
+    while 2 ** len(table) <= _PROFILE_BINS:
+        prev, half = table[-1], 2 ** (len(table) - 1)
+        table.append(np.maximum(prev, np.append(prev[half:], np.full(half, -np.inf))))
+    table = np.array(table)
+    table.flags.writeable = False
+    return table
 
 
 def hera_body() -> Body:

@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
+from scipy.special import expit
 from torch import nn
 
 CIRCLE_FEATURES = 6  #: x, y, r, distance, cos(angle), sin(angle)
@@ -137,3 +138,58 @@ def top_head(y: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
         return y[:, 0]
     k = logits.argmax(-1)
     return y[torch.arange(len(y)), k]
+
+
+class NumpyNet:
+    """The trained network's inference in float64 numpy: `TrajectoryNet.predict_heads` without
+    torch's per-call overhead (a planner calls it on one task at a time, where torch spends
+    about 1 ms on six small layers and numpy a tenth of that)."""
+
+    def __init__(self, net: TrajectoryNet):
+        def layers(seq: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
+            return [
+                (m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy())
+                for m in seq
+                if isinstance(m, nn.Linear)
+            ]
+
+        self.cfg = net.cfg
+        self._circle = layers(net.circle_net)
+        self._trunk = layers(net.trunk)
+        self._stats = {
+            name: getattr(net, name).detach().double().numpy()
+            for part in ("task", "circle", "out")
+            for name in (f"{part}_mean", f"{part}_std")
+        }
+
+    def predict_heads(
+        self, task: np.ndarray, circles: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """As `TrajectoryNet.predict_heads`, on numpy arrays: predictions (B, K, out_size) in
+        the parameterisation's units and log-probability scores (B, K)."""
+        s = self._stats
+        t = (np.asarray(task, float) - s["task_mean"]) / s["task_std"]
+        c = (np.asarray(circles, float) - s["circle_mean"]) / s["circle_std"]
+        m = np.asarray(mask, float)[..., None]
+        e = _mlp_np(self._circle, c) * m
+        pooled_max = np.where(m > 0, e, -1e4).max(axis=1)
+        pooled_max = np.where(m.sum(1) > 0, pooled_max, 0.0)
+        count = m.sum(1) / self.cfg.max_circles
+        h = _mlp_np(self._trunk, np.concatenate([t, e.sum(1), pooled_max, count], axis=-1))
+        K, D = self.cfg.heads, self.cfg.out_size
+        if K == 1:
+            y, logits = h[:, None], np.zeros((len(h), 1))
+        else:
+            y, logits = h[:, : K * D].reshape(len(h), K, D), h[:, K * D :]
+        shifted = logits - logits.max(axis=-1, keepdims=True)
+        scores = shifted - np.log(np.exp(shifted).sum(axis=-1, keepdims=True))
+        return y * s["out_std"] + s["out_mean"], scores
+
+
+def _mlp_np(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    """`_mlp`'s layers on numpy: affine maps with SiLU between them."""
+    for i, (w, b) in enumerate(layers):
+        x = x @ w + b
+        if i < len(layers) - 1:
+            x = x * expit(x)  # SiLU
+    return x

@@ -13,7 +13,7 @@ from conftest import run_cli
 
 from armtraj.datagen.dataset import load_arrays
 from armtraj.models.checkpoint import load_model
-from armtraj.models.network import NetConfig, TrajectoryNet
+from armtraj.models.network import NetConfig, NumpyNet, TrajectoryNet
 from armtraj.models.parameterisation import Parameterisation
 from armtraj.planner.pipeline import shipped_model_path
 from armtraj.train import loop
@@ -81,6 +81,27 @@ def test_three_heads_shapes_and_top_head():
     assert torch.equal(y, heads[torch.arange(7), scores.argmax(-1)])
     with pytest.raises(ValueError, match="heads"):
         NetConfig(heads=0)
+
+
+@pytest.mark.parametrize("heads", [1, 3])
+def test_numpy_inference_matches_torch(heads):
+    """The planner's numpy forward pass is the network's, heads, scores and normalisation."""
+    torch.manual_seed(heads)
+    net = TrajectoryNet(NetConfig(out_size=5, width=16, depth=2, circle_width=8, heads=heads))
+    stats = {
+        f"{part}_{kind}": np.random.default_rng(heads).uniform(0.5, 2.0, size)
+        for part, size in (("task", 8), ("circle", 6), ("out", 5))
+        for kind in ("mean", "std")
+    }
+    net.set_normalisation(stats)
+    net = net.double()
+    x = _inputs(9)
+    x[2][0] = False  # a task without circles: the max pool's empty case
+    with torch.no_grad():
+        heads_t, scores_t = net.predict_heads(x[0].double(), x[1].double(), x[2])
+    heads_np, scores_np = NumpyNet(net).predict_heads(*(v.numpy() for v in x))
+    np.testing.assert_allclose(heads_np, heads_t.numpy(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(scores_np, scores_t.numpy(), rtol=0, atol=1e-12)
 
 
 def test_one_head_loss_is_the_plain_weighted_mse():

@@ -50,15 +50,36 @@ class PathConfig:
 def fit_path(guess: Guess, config: PathConfig) -> BSpline:
     """A clamped cubic B-spline q(s), s in [0, 1] the prediction's normalised time, fitted by
     least squares to the knot angles and (scaled) speeds and pinned at rest at both ends."""
-    q, qd = np.asarray(guess.q, float), np.asarray(guess.qd, float)
+    return fit_paths([guess], config)[0]
+
+
+def fit_paths(guesses: list[Guess], config: PathConfig) -> list[BSpline]:
+    """`fit_path` of several guesses on the same grid, in one product with the shared
+    least-squares operator."""
+    q = np.stack([np.asarray(g.q, float) for g in guesses], axis=1)  # (N + 1, K, n)
+    qd = np.stack([g.t_f * np.asarray(g.qd, float) for g in guesses], axis=1)
     m = config.coefficients
     knots, B0, B1, solve = _fit_operator(len(q), m, config.speed_weight)
-    ctrl = np.zeros((m, q.shape[1]))
+    ctrl = np.zeros((m,) + q.shape[1:])
     ctrl[:2], ctrl[-2:] = q[0], q[-1]  # equal end pairs: zero slope at both rests
     w = config.speed_weight
-    rhs = np.concatenate([q - B0 @ ctrl, w * (guess.t_f * qd - B1 @ ctrl)])
-    ctrl[2 : m - 2] = solve @ rhs
-    return BSpline(knots, ctrl, 3)
+    rhs = np.concatenate([q - np.tensordot(B0, ctrl, 1), w * (qd - np.tensordot(B1, ctrl, 1))])
+    ctrl[2 : m - 2] = np.tensordot(solve, rhs, 1)
+    return [BSpline(knots, ctrl[:, k], 3) for k in range(len(guesses))]
+
+
+def line_path(start: np.ndarray, goal: np.ndarray, config: PathConfig) -> BSpline:
+    """The straight joint-space line from start to goal as a path of `fit_path`'s form (its
+    coefficients on the line, two equal at each end: at rest there)."""
+    m = config.coefficients
+    w = np.concatenate([[0.0, 0.0], np.linspace(0.0, 1.0, m - 2)[1:-1], [1.0, 1.0]])
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    return BSpline(_clamped_knots(m), start + w[:, None] * (goal - start), 3)
+
+
+def _clamped_knots(m: int) -> np.ndarray:
+    """The knot vector of a clamped cubic B-spline with ``m`` coefficients on [0, 1]."""
+    return np.concatenate([[0.0] * 3, np.linspace(0.0, 1.0, m - 2), [1.0] * 3])
 
 
 @lru_cache(maxsize=16)
@@ -67,7 +88,7 @@ def _fit_operator(samples: int, m: int, speed_weight: float):
     the basis and its derivative at the samples, and the least-squares solution operator of
     the free coefficients (the design matrix does not depend on the prediction)."""
     s = np.linspace(0.0, 1.0, samples)
-    knots = np.concatenate([[0.0] * 3, np.linspace(0.0, 1.0, m - 2), [1.0] * 3])
+    knots = _clamped_knots(m)
     basis = BSpline(knots, np.eye(m), 3)
     B0, B1 = basis(s), basis(s, 1)
     free = slice(2, m - 2)

@@ -36,7 +36,6 @@ answered, how many hypotheses were retimed and candidates checked, and which hyp
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from dataclasses import dataclass, replace
@@ -55,7 +54,14 @@ from armtraj.ocp.exact import solve
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.ocp.transcription import MinTimeOCP, solve_body_lazily
-from armtraj.planner.path import PathConfig, clear_path, fit_path, obstacle_gaps
+from armtraj.planner.path import (
+    PathConfig,
+    clear_path,
+    fit_path,
+    fit_paths,
+    line_path,
+    obstacle_gaps,
+)
 from armtraj.planner.projection import Projector, stretched
 from armtraj.planner.result import PlanRecord, Rejected
 from armtraj.planner.retime import RetimeConfig, Retimer
@@ -109,7 +115,6 @@ class PlannerConfig:
     grid_paths: int = 0
     #: hypotheses projected and checked at most, in order of their retimed t_f
     projections: int = 3
-    torch_threads: int = 1  #: the network is small: threads cost more than they save
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
     #: rounds of clearing again, farther out, a path whose projected knots cut the margin
@@ -147,21 +152,18 @@ class Planner:
     """A loaded model with its solvers and checkers, built once and reused for every task."""
 
     def __init__(self, model: str | Path | Any | None = None, config: PlannerConfig | None = None):
-        import torch
-
         from armtraj.models.checkpoint import LoadedModel, load_model
+        from armtraj.models.network import NumpyNet
 
         self.config = config or PlannerConfig()
-        torch.set_num_threads(self.config.torch_threads)
         if isinstance(model, LoadedModel):
             self.model = model
         else:
             self.model = load_model(shipped_model_path() if model is None else model)
-        self.torch = torch
         # In double precision a task's prediction does not depend on the batch it came in
         # (float32 rounds differently per batch size, and the circle clearing's choice of
         # samples can turn a 1e-7 difference into a different path).
-        self.net = copy.deepcopy(self.model.net).double()
+        self.net = NumpyNet(self.model.net)
         self.param = self.model.param
         self.ocp_config = OCPConfig(N=self.param.N)
         self._ocps: dict[Structure, MinTimeOCP] = {}
@@ -207,7 +209,6 @@ class Planner:
         """Every head's decoded prediction per task, best-scored first (one forward pass)."""
         from armtraj.models.network import circle_features, task_features
 
-        torch = self.torch
         # The network pools over its circles with a mask (Deep Sets): any count fits once the
         # slots are as many as the most circles of the batch. Beyond the trained count the
         # prediction extrapolates; the check, the certificate and the fallback judge it.
@@ -223,13 +224,9 @@ class Planner:
         for i, p in enumerate(problems):
             circles[i, : len(p.circles)] = p.circles_array
             mask[i, : len(p.circles)] = True
-        with torch.no_grad():
-            y, scores = self.net.predict_heads(
-                torch.as_tensor(task_features(start, goal), dtype=torch.float64),
-                torch.as_tensor(circle_features(circles), dtype=torch.float64),
-                torch.as_tensor(mask),
-            )
-        y, scores = y.numpy().astype(float), scores.numpy()
+        y, scores = self.net.predict_heads(
+            task_features(start, goal), circle_features(circles), mask
+        )
         keep = y.shape[1] if self.config.heads is None else min(self.config.heads, y.shape[1])
         return [
             [
@@ -263,16 +260,17 @@ class Planner:
 
     def _hypotheses(self, problem: Problem, heads: list[Guess]) -> list[Hypothesis]:
         """The paths to plan: the network's heads, the straight line, the grid's paths."""
-        out = [Hypothesis(f"network:{k}", g) for k, g in enumerate(heads)]
+        guesses = [(f"network:{k}", g) for k, g in enumerate(heads)]
         seeds = self.config.rescue or SeedConfig()
-        line = np.stack([problem.start, problem.goal])
-        if self.config.straight and _line_is_free(problem):
-            out.append(Hypothesis("straight", path_guess(problem, line, self.param.N, seeds)))
         if self.config.grid_paths:
             for path in seed_paths(problem, seeds, self.config.grid_paths + 1):
                 if len(path) > 2 or not self.config.straight:  # the line is there already
-                    guess = path_guess(problem, path, self.param.N, seeds)
-                    out.append(Hypothesis("grid", guess))
+                    guesses.append(("grid", path_guess(problem, path, self.param.N, seeds)))
+        paths = fit_paths([g for _, g in guesses], self.config.path)
+        out = [Hypothesis(s, p, g) for (s, g), p in zip(guesses, paths, strict=True)]
+        if self.config.straight and _line_is_free(problem):
+            line = line_path(problem.start, problem.goal, self.config.path)
+            out.append(Hypothesis("straight", line))
         return out
 
     def _finish(
@@ -282,7 +280,10 @@ class Planner:
         if mode == "raw":
             first = self._candidate(problem, heads[0], mode, stages)
         else:
-            first = self._best_candidate(problem, self._hypotheses(problem, heads), mode, stages)
+            t0 = time.perf_counter()
+            hypotheses = self._hypotheses(problem, heads)
+            stages["hypotheses_s"] = time.perf_counter() - t0
+            first = self._best_candidate(problem, hypotheses, mode, stages)
         tried = first.tried
         if first.passed or not self.config.fallback:
             answered = "candidate" if first.passed else "none"
@@ -377,7 +378,8 @@ class Planner:
         if mode == "raw":
             cand = _trajectory(guess, "raw")
             return _Candidate(cand, self._timed_check(problem, cand, stages))
-        return self._best_candidate(problem, [Hypothesis("guess", guess)], mode, stages)
+        hypothesis = Hypothesis("guess", fit_path(guess, self.config.path), guess)
+        return self._best_candidate(problem, [hypothesis], mode, stages)
 
     def _best_candidate(
         self,
@@ -393,9 +395,8 @@ class Planner:
         t0 = time.perf_counter()
         timed = []
         for h in hypotheses:
-            path = fit_path(h.guess, self.config.path)
             path = clear_path(
-                path, problem.arm, problem.circles_array, problem.clearance, self.config.path
+                h.path, problem.arm, problem.circles_array, problem.clearance, self.config.path
             )
             timed.append((self._retimer(problem).retime(problem, path, self.param.N), path, h))
         # The retimed t_f is what the projection keeps (up to its speed stretch): the order
@@ -410,6 +411,8 @@ class Planner:
                 retimed is None or retimed.t_f * WORTH_PROJECTING >= best[1].trajectory.t_f
             ):
                 break  # a passed candidate is about as fast as this path can become
+            if retimed is None and hyp.guess is None:
+                continue  # a path without a timing and no guess to project instead
             tried += 1
             if retimed is None:
                 projected, cand, report = self._project(problem, hyp.guess, stages)
@@ -587,10 +590,12 @@ def _passed(report: FastReport | None) -> bool:
 
 @dataclass(frozen=True)
 class Hypothesis:
-    """One path to plan: a guess and where it came from."""
+    """One path to plan: where it came from, the path, and the guess it was fitted to."""
 
     source: str  #: "network:K" (head K by score), "straight", "grid" or "guess"
-    guess: Guess
+    path: BSpline
+    #: projected as it is where the path has no timing within the limits (None: dropped then)
+    guess: Guess | None = None
 
 
 @dataclass(frozen=True)

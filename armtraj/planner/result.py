@@ -32,7 +32,9 @@ class PlanRecord:
 
     mode: str  #: "raw", "project" or "refine"
     answered_by: str  #: one of `ANSWERED_BY`
-    stages: dict[str, float]  #: wall time (s) per stage: predict_s, retime_s, check_s, ...
+    #: wall time (s) per stage: predict_s, hypotheses_s (paths fitted), retime_s (cleared and
+    #: retimed), project_s, check_s, ...
+    stages: dict[str, float]
     candidates: int  #: candidates built and checked (projection, refinement, rescue)
     check: FastReport | None = None  #: the fast check of the answer (None: not checked)
     rejected: Rejected | None = None  #: the first candidate, where it was rejected
