@@ -11,7 +11,7 @@ from armtraj.arm import Arm
 from armtraj.geometry import circle_gaps, circle_gaps_with_gradient
 from armtraj.ocp.exact import solve
 from armtraj.paper import load_case
-from armtraj.planner.path import ArcPath, PathConfig, clear_path, fit_path
+from armtraj.planner.path import ArcPath, PathConfig, clear_path, fit_path, fit_paths, line_path
 from armtraj.planner.retime import RetimeConfig, Retimer
 from armtraj.problem import Problem
 from armtraj.trajectory import Guess
@@ -96,6 +96,27 @@ def test_arc_length_parametrisation_has_unit_speed():
     _, unit, _ = arc.derivatives(np.linspace(0, arc.length, 30))
     assert np.allclose(np.linalg.norm(unit, axis=1), 1.0)
     assert arc.length >= 0.5  # at least the chord
+
+
+def test_heads_fitted_together_equal_each_fitted_alone(case1):
+    _, exact = case1
+    slow = Guess(exact.t_f * 2, exact.q[::-1], -exact.qd[::-1] / 2, exact.tau)
+    together = fit_paths([_guess(exact), slow], PathConfig())
+    for guess, path in zip([_guess(exact), slow], together, strict=True):
+        alone = fit_path(guess, PathConfig())
+        np.testing.assert_array_equal(path.t, alone.t)
+        np.testing.assert_allclose(path.c, alone.c, rtol=0, atol=1e-12)
+
+
+def test_the_line_path_runs_along_the_line_from_rest_to_rest():
+    start, goal = np.array([2.356, 0.0]), np.array([0.4, -1.1])
+    path = line_path(start, goal, PathConfig())
+    s = np.linspace(0, 1, 200)
+    q = path(s)
+    along = (q - start) @ (goal - start) / np.sum((goal - start) ** 2)
+    np.testing.assert_allclose(q, start + along[:, None] * (goal - start), atol=1e-12)
+    assert np.all(np.diff(along) > 0) and along[0] == 0 and along[-1] == pytest.approx(1)
+    np.testing.assert_allclose(path(np.array([0.0, 1.0]), 1), 0.0, atol=1e-12)  # at rest
 
 
 def test_circle_gap_gradient_matches_geometry_and_finite_differences():
