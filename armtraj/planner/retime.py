@@ -239,11 +239,14 @@ def _sample(arc: ArcPath, s, x, step, a, b, c, N: int) -> Guess | None:
     sub = 4
     t_mid = t_knots[:-1, None] + (np.arange(sub) + 0.5)[None, :] / sub * (t_f / N)
     s_m, sd_m, sdd_m = state(t_mid.ravel())
-    w = np.interp(s_m, s, np.arange(len(s)))  # fractional grid index: interpolate the terms
-    terms = [
-        np.stack([np.interp(w, np.arange(len(s)), m[:, j]) for j in range(m.shape[1])], 1)
-        for m in (a, b, c)
-    ]
-    tau = terms[0] * sdd_m[:, None] + terms[1] * (sd_m**2)[:, None] + terms[2]
+    # the terms interpolated linearly in s between grid points, all of them at once
+    n = a.shape[1]
+    j = np.clip(np.searchsorted(s, s_m, side="right") - 1, 0, len(s) - 2)
+    frac = np.clip((s_m - s[j]) / (s[j + 1] - s[j]), 0.0, 1.0)[:, None]
+    abc = np.concatenate([a, b, c], axis=1)
+    terms = abc[j] + frac * (abc[j + 1] - abc[j])
+    tau = (
+        terms[:, :n] * sdd_m[:, None] + terms[:, n : 2 * n] * (sd_m**2)[:, None] + terms[:, 2 * n :]
+    )
     tau = tau.reshape(N, sub, -1).mean(axis=1)
     return Guess(t_f, q, qd, tau)
