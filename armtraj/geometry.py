@@ -276,13 +276,30 @@ def keeps_clearance(
         return False
     if body is None:
         return True
+    unproved = body_gap_bounds(arm, q, body).min(axis=-1) < clearance
+    return not unproved.any() or bool(body_gaps(arm, q[unproved], body).min() >= clearance)
+
+
+def body_gap_bounds(arm: Arm, q: np.ndarray, body: Body) -> np.ndarray:
+    """A cheap lower bound of `body_gaps` (..., n_links): each link's lower end minus the
+    profile's maximum under it (`Body.max_height_between`); +inf where a link has no point
+    over the profile's x range."""
     a, b = body_segments(arm, q)
     x0, x1 = np.minimum(a[..., 0], b[..., 0]), np.maximum(a[..., 0], b[..., 0])
     lo, hi = body.x_range
     bound = np.minimum(a[..., 1], b[..., 1]) - body.max_height_between(x0, x1)
-    bound = np.where((x1 >= lo) & (x0 <= hi), bound, np.inf).min(axis=-1)
-    unproved = bound < clearance
-    return not unproved.any() or bool(body_gaps(arm, q[unproved], body).min() >= clearance)
+    return np.where((x1 >= lo) & (x0 <= hi), bound, np.inf)
+
+
+def body_gaps_below(arm: Arm, q: np.ndarray, body: Body, level: float | np.ndarray) -> np.ndarray:
+    """`body_gaps` of a batch of poses q (S, n) wherever the gap may be below ``level``
+    (one number, or one per link), and elsewhere a lower bound at or above it: exact where it
+    matters, the exact root search only for poses near the body."""
+    gaps = body_gap_bounds(arm, q, body)
+    near = np.any(gaps < level, axis=-1)
+    if near.any():
+        gaps[near] = body_gaps(arm, q[near], body)
+    return gaps
 
 
 def body_edge_gaps(arm: Arm, q: np.ndarray, body: Body, margin: np.ndarray) -> np.ndarray:

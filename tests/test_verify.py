@@ -378,6 +378,26 @@ def test_keeps_clearance_is_the_exact_minimum_gap_against_the_clearance():
         assert keeps_clearance(arm, poses, np.zeros((0, 3)), None, 1e9)
 
 
+def test_body_gaps_below_a_level_are_exact_there_and_bounds_above_it_elsewhere():
+    """The clearing's body gaps: the bound is a lower bound everywhere, and the lazy gaps
+    equal the exact ones wherever either is below the level (per link or one level)."""
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.geometry import body_gap_bounds, body_gaps_below
+
+    rng = np.random.default_rng(5)
+    for i in range(60):
+        problem = get_distribution("hera-reach").sample(12, i)
+        arm, body = problem.arm, problem.body
+        poses = np.asarray(problem.start) + rng.normal(0.0, 0.8, (40, 2))
+        exact = body_gaps(arm, poses, body)
+        assert np.all(body_gap_bounds(arm, poses, body) <= exact + 1e-12)
+        for level in (0.005, np.array([0.0, 0.03])):
+            lazy = body_gaps_below(arm, poses, body, level)
+            low = (exact < level) | (lazy < level)
+            np.testing.assert_array_equal(lazy[low], exact[low])
+            assert np.all(lazy <= exact + 1e-12)
+
+
 # --------------------------------------------------------------------------------------
 # Between the grid's samples: what only the proof can catch. Each case is built so that
 # every grid sample passes and the truth (the fine simulation) does not, and each has a

@@ -16,7 +16,13 @@ import numpy as np
 from scipy.interpolate import BSpline
 
 from armtraj.arm import Arm
-from armtraj.geometry import Body, body_gaps, circle_gaps, circle_gaps_with_gradient
+from armtraj.geometry import (
+    Body,
+    body_gaps,
+    body_gaps_below,
+    circle_gaps,
+    circle_gaps_with_gradient,
+)
 from armtraj.trajectory import Guess
 
 
@@ -127,21 +133,25 @@ def clear_path(
     obstacles = len(circles) + (body is not None)
     clearance = np.broadcast_to(np.asarray(clearance, float), (arm.n, obstacles))
     low = clearance - config.clear_tolerance
-    if np.all(obstacle_gaps(arm, basis @ ctrl, circles, body) >= low):
+    # the body's gaps exactly only where they may be short of the clearance: elsewhere a
+    # bound above it says all the clearing needs (its exact root search is the costly part)
+    below = clearance[:, -1] if body is not None else None
+    if np.all(obstacle_gaps(arm, basis @ ctrl, circles, body, below) >= low):
         return path  # most paths: clear already, no gradient needed
     inverse = _bending_inverse(m, ctrl.shape[1], config.clear_stiffness)
     for _ in range(config.clear_iterations):
-        gaps, grad = _obstacle_gaps_with_gradient(arm, basis @ ctrl, circles, body)
-        need = clearance - gaps  # (S, n, C)
+        q = basis @ ctrl
+        need = clearance - obstacle_gaps(arm, q, circles, body, below)  # (S, n, C [+ 1])
         if not np.any(need > config.clear_tolerance):
             break
         deepest = need > 0
         deepest[1:] &= need[1:] >= need[:-1]
         deepest[:-1] &= need[:-1] >= need[1:]
         hit = np.argwhere(deepest)
-        i = hit[:, 0]
+        rows, at = np.unique(hit[:, 0], return_inverse=True)
+        grad = _obstacle_gradient(arm, q[rows], circles, body)  # only where constrained
         # d gap / d ctrl[f, j] = B0[i, f] * d gap / d q_j
-        G = (B0[i, :, None] * grad[i, hit[:, 1], hit[:, 2], None, :]).reshape(len(hit), -1)
+        G = (B0[hit[:, 0], :, None] * grad[at, hit[:, 1], hit[:, 2], None, :]).reshape(len(hit), -1)
         GW = G @ inverse
         GG = GW @ G.T
         damping = 1e-6 * float(np.mean(np.diag(GG))) + 1e-12
@@ -152,23 +162,32 @@ def clear_path(
     return BSpline(path.t, ctrl, 3)
 
 
-def obstacle_gaps(arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | None) -> np.ndarray:
-    """Every link's gap to every circle and then to the body if given: (S, n, C [+ 1])."""
+def obstacle_gaps(
+    arm: Arm,
+    q: np.ndarray,
+    circles: np.ndarray,
+    body: Body | None,
+    below: float | np.ndarray | None = None,
+) -> np.ndarray:
+    """Every link's gap to every circle and then to the body if given: (S, n, C [+ 1]).
+    With ``below`` (one level, or one per link) the body's gaps are exact only where they
+    may be below it, and elsewhere lower bounds at or above it (`body_gaps_below`)."""
     gaps = circle_gaps(arm, q, circles) if len(circles) else np.zeros(q.shape + (0,))
     if body is None:
         return gaps
-    return np.concatenate([gaps, body_gaps(arm, q, body)[..., None]], axis=-1)
+    body_gap = body_gaps(arm, q, body) if below is None else body_gaps_below(arm, q, body, below)
+    return np.concatenate([gaps, body_gap[..., None]], axis=-1)
 
 
-def _obstacle_gaps_with_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray, body):
-    """`obstacle_gaps` and its gradient with respect to q, (S, n, C [+ 1], n): the circles'
+def _obstacle_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray, body) -> np.ndarray:
+    """The gradient of `obstacle_gaps` with respect to q, (S, n, C [+ 1], n): the circles'
     exact, the body's by central differences (its gap is piecewise: a profile over x)."""
     if len(circles):
-        gaps, grad = circle_gaps_with_gradient(arm, q, circles)
+        grad = circle_gaps_with_gradient(arm, q, circles)[1]
     else:
-        gaps, grad = np.zeros(q.shape + (0,)), np.zeros(q.shape + (0, q.shape[1]))
+        grad = np.zeros(q.shape + (0, q.shape[1]))
     if body is None:
-        return gaps, grad
+        return grad
     step = 1e-6
     shifts = step * np.eye(q.shape[1])
     with np.errstate(invalid="ignore"):  # inf - inf where a link has no point over the profile
@@ -180,8 +199,7 @@ def _obstacle_gaps_with_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray, b
             axis=-1,
         )  # (S, n, n)
     body_grad = np.nan_to_num(body_grad, nan=0.0, posinf=0.0, neginf=0.0)
-    gaps = np.concatenate([gaps, body_gaps(arm, q, body)[..., None]], axis=-1)
-    return gaps, np.concatenate([grad, body_grad[:, :, None, :]], axis=2)
+    return np.concatenate([grad, body_grad[:, :, None, :]], axis=2)
 
 
 @lru_cache(maxsize=16)

@@ -502,7 +502,8 @@ class Planner:
             if round_ == self.config.margin_rounds:
                 break
             t0 = time.perf_counter()
-            short = problem.clearance - obstacle_gaps(arm, cand.q, circles, body).min(axis=0)
+            gaps = obstacle_gaps(arm, cand.q, circles, body, below=problem.clearance)
+            short = problem.clearance - gaps.min(axis=0)
             short = np.pad(short, ((0, 0), (0, C + 1 - short.shape[1])))  # no body: no column
             with_body = with_body or bool(np.any(short[:, C] > 0))
             if round_ > 0:
