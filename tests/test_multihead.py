@@ -22,7 +22,7 @@ from armtraj.train.loop import TrainConfig, mode_targets, multi_head_loss, prepa
 pytestmark = pytest.mark.timeout(300)
 
 #: TrainConfig fields added with multi-head networks.
-NEW_FIELDS = ("heads", "wta_relax", "score_weight")
+NEW_FIELDS = ("heads", "wta_relax", "score_weight", "max_tasks")
 
 
 armtraj = run_cli
@@ -267,3 +267,17 @@ def test_heads_overrides_and_old_run_configs(dataset, tmp_path):
     old = {k: v for k, v in json.loads(path.read_text()).items() if k not in NEW_FIELDS}
     path.write_text(json.dumps(old))
     assert train(one, tmp_path / "run", progress=False)["epoch"] == 2
+
+
+def test_max_tasks_trains_on_the_first_tasks_and_validates_on_the_whole_split(dataset, tmp_path):
+    """A learning curve's point: the training records of the first tasks, the same val."""
+    train_index = load_arrays(dataset, "train")["index"]
+    cfg = TrainConfig(
+        data=str(dataset), epochs=1, width=16, circle_width=8, batch_size=4, max_tasks=12
+    )
+    train(cfg, tmp_path / "run", progress=False)
+    meta = json.loads((tmp_path / "run" / "checkpoint" / "model.json").read_text())
+    assert meta["n_train"] == int(np.sum(train_index < 12)) < len(train_index)
+    assert meta["n_val"] == len(load_arrays(dataset, "val")["index"])
+    with pytest.raises(ValueError, match="max_tasks"):
+        TrainConfig(max_tasks=-1)

@@ -58,6 +58,9 @@ class TrainConfig:
     tf_weight: float = 20.0  #: extra loss weight on log t_f, the quantity that matters most
     patience: int = 40  #: early stopping: epochs without validation improvement
     max_train: int = 0  #: use at most this many training records (0: all)
+    #: train on the records of the first this many tasks only, validate on the whole split
+    #: (0: all): a learning curve's points, by dataset size
+    max_tasks: int = 0
     seed: int = 0
     threads: int = 1  #: torch CPU threads
     heads: int = 1  #: K output heads (hypotheses); K > 1 trains winner-takes-all over modes
@@ -71,6 +74,8 @@ class TrainConfig:
             raise ValueError("epochs, batch_size, patience, threads and lr must be positive")
         if self.heads < 1 or self.wta_relax < 0 or self.score_weight < 0:
             raise ValueError("heads must be >= 1, wta_relax and score_weight >= 0")
+        if self.max_train < 0 or self.max_tasks < 0:
+            raise ValueError("max_train and max_tasks must not be negative (0: all)")
 
     @classmethod
     def from_overrides(cls, base: dict[str, Any], overrides: list[str]) -> TrainConfig:
@@ -233,6 +238,9 @@ def train(
 
     train_arrays = load_arrays(cfg.data, "train")
     val_arrays = load_arrays(cfg.data, "val")
+    if cfg.max_tasks:
+        first = train_arrays["index"] < cfg.max_tasks
+        train_arrays = {k: v[first] for k, v in train_arrays.items()}
     if cfg.max_train:
         train_arrays = {k: v[: cfg.max_train] for k, v in train_arrays.items()}
     if len(train_arrays["t_f"]) < 2 or len(val_arrays["t_f"]) < 1:
