@@ -346,3 +346,18 @@ def test_a_candidate_that_cuts_the_body_margin_is_cleared_off_the_body():
     assert kept.status == "ok" and kept.plan.source == "network:0"
     assert verify(problem, kept).feasible
     assert body_gap(kept) >= problem.clearance - MARGIN_SLACK
+
+
+def test_a_hypothesis_through_a_circle_gives_way_to_the_grids_path():
+    # hera-reach seed 0, task 113: the shipped network's path goes through its circle, where
+    # the clearing cannot take it out; the grid's shortest path is planned instead and passes.
+    problem = get_distribution("hera-reach").samples(0, 114)[113]
+    planner = Planner(None, PlannerConfig(fallback=False))
+    hyps = planner._hypotheses(problem, planner.predict_heads([problem])[0])
+    assert [h.source for h in hyps] == ["network:0"]
+    assert planner._cuts_a_circle(problem, planner._cleared(problem, hyps[0].path))
+    traj = planner.plan(problem, "project")
+    assert traj.status == "ok" and traj.plan.source == "grid" and verify(problem, traj).feasible
+    kept = Planner(None, PlannerConfig(fallback=False, replace_uncleared=False))
+    failed = kept.plan(problem, "project")
+    assert failed.status == "failed" and "circle" in failed.message

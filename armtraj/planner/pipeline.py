@@ -113,6 +113,9 @@ class PlannerConfig:
     #: shortest paths of the rescue's joint-space grid planned as hypotheses too (about 10 ms
     #: for the grid: off by default, the rescue uses it when every hypothesis fails)
     grid_paths: int = 0
+    #: a hypothesis whose path the clearing cannot take out of a circle is replaced by the
+    #: shortest path of the rescue's grid (it goes through the circle: no such way exists)
+    replace_uncleared: bool = True
     #: hypotheses projected and checked at most, in order of their retimed t_f
     projections: int = 3
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
@@ -261,17 +264,38 @@ class Planner:
     def _hypotheses(self, problem: Problem, heads: list[Guess]) -> list[Hypothesis]:
         """The paths to plan: the network's heads, the straight line, the grid's paths."""
         guesses = [(f"network:{k}", g) for k, g in enumerate(heads)]
-        seeds = self.config.rescue or SeedConfig()
-        if self.config.grid_paths:
-            for path in seed_paths(problem, seeds, self.config.grid_paths + 1):
-                if len(path) > 2 or not self.config.straight:  # the line is there already
-                    guesses.append(("grid", path_guess(problem, path, self.param.N, seeds)))
         paths = fit_paths([g for _, g in guesses], self.config.path)
         out = [Hypothesis(s, p, g) for (s, g), p in zip(guesses, paths, strict=True)]
+        out += self._grid_hypotheses(problem, self.config.grid_paths)
         if self.config.straight and _line_is_free(problem):
             line = line_path(problem.start, problem.goal, self.config.path)
             out.append(Hypothesis("straight", line))
         return out
+
+    def _grid_hypotheses(self, problem: Problem, count: int) -> list[Hypothesis]:
+        """Up to ``count`` shortest paths of the rescue's joint-space grid (the straight line
+        left out where it is a hypothesis already)."""
+        if count < 1:
+            return []
+        seeds = self.config.rescue or SeedConfig()
+        out = []
+        for waypoints in seed_paths(problem, seeds, count + 1):
+            if len(waypoints) > 2 or not self.config.straight:
+                guess = path_guess(problem, waypoints, self.param.N, seeds)
+                out.append(Hypothesis("grid", fit_path(guess, self.config.path), guess))
+        return out[:count]
+
+    def _cleared(self, problem: Problem, path: BSpline) -> BSpline:
+        return clear_path(
+            path, problem.arm, problem.circles_array, problem.clearance, self.config.path
+        )
+
+    def _cuts_a_circle(self, problem: Problem, path: BSpline) -> bool:
+        """Whether a cleared path still goes through a circle at the clearing's samples."""
+        if not problem.circles:
+            return False
+        q = path(np.linspace(0.0, 1.0, self.config.path.clear_samples))
+        return bool(circle_gaps(problem.arm, q, problem.circles_array).min() < 0.0)
 
     def _finish(
         self, problem: Problem, heads: list[Guess], mode: str, predict_s: float
@@ -393,12 +417,23 @@ class Planner:
         ``projections``) while the next could be faster than the fastest that passed; in
         refine mode the winner is refined."""
         t0 = time.perf_counter()
-        timed = []
+        retimer = self._retimer(problem)
+        timed, through = [], []
         for h in hypotheses:
-            path = clear_path(
-                h.path, problem.arm, problem.circles_array, problem.clearance, self.config.path
-            )
-            timed.append((self._retimer(problem).retime(problem, path, self.param.N), path, h))
+            path = self._cleared(problem, h.path)
+            item = (retimer.retime(problem, path, self.param.N), path, h)
+            uncleared = self.config.replace_uncleared and self._cuts_a_circle(problem, path)
+            (through if uncleared else timed).append(item)
+        if through and self.config.rescue is not None:
+            # A path the clearing could not take out of a circle goes through it: no such
+            # way exists, and its projection would fail. Where it promised to be faster
+            # than every path that is clear, the grid's shortest path is planned instead.
+            fastest = min((r.t_f for r, _, _ in timed if r is not None), default=math.inf)
+            if any(r is not None and r.t_f * PROMISING < fastest for r, _, _ in through):
+                for h in self._grid_hypotheses(problem, 1):
+                    path = self._cleared(problem, h.path)
+                    timed.append((retimer.retime(problem, path, self.param.N), path, h))
+        timed = timed or through  # nothing else to plan: the network's own, as they are
         # The retimed t_f is what the projection keeps (up to its speed stretch): the order
         # of the final t_f. A path with no timing within the limits goes last, unretimed.
         timed.sort(key=lambda item: math.inf if item[0] is None else item[0].t_f)
@@ -565,6 +600,11 @@ class Planner:
         stages["check_s"] = stages.get("check_s", 0.0) + time.perf_counter() - began
         return report
 
+
+#: A hypothesis that goes through a circle and whose retimed t_f is this factor faster than
+#: every clear one's makes the planner try the grid's shortest path: a faster way round
+#: may exist that the network did not find.
+PROMISING = 1.1
 
 #: After a candidate passed, the next hypothesis is projected only if its retimed t_f is this
 #: factor faster (the projection keeps a retimed t_f to within its stretch; keeping the margin
