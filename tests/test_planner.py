@@ -349,15 +349,25 @@ def test_a_candidate_that_cuts_the_body_margin_is_cleared_off_the_body():
 
 
 def test_a_hypothesis_through_a_circle_gives_way_to_the_grids_path():
-    # hera-reach seed 0, task 113: the shipped network's path goes through its circle, where
-    # the clearing cannot take it out; the grid's shortest path is planned instead and passes.
-    problem = get_distribution("hera-reach").samples(0, 114)[113]
-    planner = Planner(None, PlannerConfig(fallback=False))
-    hyps = planner._hypotheses(problem, planner.predict_heads([problem])[0])
-    assert [h.source for h in hyps] == ["network:0"]
-    assert planner._cuts_a_circle(problem, planner._cleared(problem, hyps[0].path))
-    traj = planner.plan(problem, "project")
-    assert traj.status == "ok" and traj.plan.source == "grid" and verify(problem, traj).feasible
-    kept = Planner(None, PlannerConfig(fallback=False, replace_uncleared=False))
-    failed = kept.plan(problem, "project")
-    assert failed.status == "failed" and "circle" in failed.message
+    # The straight line through a circle in the middle of the links' sweep: the clearing
+    # cannot take it out (it would have to go round the other way); the grid's shortest
+    # path is planned instead and passes. Without the replacement the line is projected
+    # and fails the check.
+    from armtraj.arm import joint_positions_np
+    from armtraj.planner.path import line_path
+    from armtraj.planner.pipeline import Hypothesis
+
+    free = Problem.from_dict(
+        {"schema": "armtraj.problem/1", "arm": "hera", "start": [2.356, 0.0], "goal": [0.6, 0.0]}
+    )
+    tool = joint_positions_np(free.arm, np.array([1.478, 0.0]))[-1]  # halfway along the line
+    problem = replace(free, circles=((float(tool[0]), float(tool[1]), 0.03),))
+    planner = Planner(None, PlannerConfig(fallback=False, straight=False))
+    line = Hypothesis("network:0", line_path(problem.start, problem.goal, planner.config.path))
+    assert planner._cuts_a_circle(problem, planner._cleared(problem, line.path))
+    found = planner._best_candidate(problem, [line], "project", {})
+    assert found.passed and found.source == "grid"
+    assert verify(problem, found.trajectory).feasible
+    kept = Planner(None, PlannerConfig(fallback=False, straight=False, replace_uncleared=False))
+    failed = kept._best_candidate(problem, [line], "project", {})
+    assert not failed.passed and "circle" in failed.report.reason
