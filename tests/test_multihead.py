@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -12,10 +11,9 @@ import torch
 from conftest import run_cli
 
 from armtraj.datagen.dataset import load_arrays
-from armtraj.models.checkpoint import load_model
+from armtraj.models.checkpoint import load_model, save_model
 from armtraj.models.network import NetConfig, NumpyNet, TrajectoryNet
 from armtraj.models.parameterisation import Parameterisation
-from armtraj.planner.pipeline import shipped_model_path
 from armtraj.train import loop
 from armtraj.train.loop import TrainConfig, mode_targets, multi_head_loss, prepare, train
 
@@ -54,7 +52,9 @@ def _old_predict(net: TrajectoryNet, task, circles, mask) -> torch.Tensor:
 
 def test_old_checkpoint_loads_as_one_head_bit_identically(tmp_path):
     old = tmp_path / "old"
-    shutil.copytree(shipped_model_path(), old)
+    param = Parameterisation("knots", 50, 2, 8)
+    torch.manual_seed(0)
+    save_model(old, TrajectoryNet(NetConfig(out_size=param.size)), param)
     meta = json.loads((old / "model.json").read_text())
     meta["net"].pop("heads", None)  # as written before multi-head networks
     (old / "model.json").write_text(json.dumps(meta))

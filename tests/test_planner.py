@@ -316,17 +316,30 @@ def test_answers_keep_the_clearance_at_their_knots(mode):
 
 
 def test_a_candidate_that_cuts_the_margin_is_cleared_again():
-    # Without the margin rounds every hypothesis of paper case 2 cuts the clearance at a
-    # knot and is rejected for it (the true geometry would pass); with them, the network's
-    # path is cleared again on denser samples and passes.
-    problem = load_case(2)
-    strict = Planner(None, PlannerConfig(fallback=False, margin_rounds=0)).plan(problem, "project")
-    assert strict.status == "failed" and "clearance" in strict.message
-    assert verify(problem, replace(strict, status="ok")).feasible  # only the margin is cut
-    kept = Planner(None, PlannerConfig(fallback=False)).plan(problem, "project")
-    assert kept.status == "ok" and kept.plan.source.startswith("network")
-    gap = pose_clearance(problem.arm, kept.q, problem.circles_array, problem.body).min()
-    assert gap >= problem.clearance - MARGIN_SLACK
+    # A path whose tool passes a circle 4 mm away (the task keeps 5 mm): its projection
+    # passes the check (the true geometry is clear) and is rejected for the margin; with the
+    # margin rounds it is cleared again on denser samples and passes, keeping the margin.
+    from armtraj.arm import joint_positions_np
+    from armtraj.planner.path import line_path
+
+    free = Problem.from_dict(
+        {"schema": "armtraj.problem/1", "arm": "hera", "start": [2.356, 0.0], "goal": [1.0, 0.0]}
+    )
+    tool = joint_positions_np(free.arm, np.array([1.678, 0.0]))[-1]  # halfway, elbow straight
+    radius = 0.02
+    centre = tool * (1 + (radius + 0.004) / np.linalg.norm(tool))  # beyond reach, 4 mm out
+    problem = replace(free, circles=((float(centre[0]), float(centre[1]), radius),))
+    line = line_path(problem.start, problem.goal, PlannerConfig().path)
+    for rounds, passes in ((0, False), (3, True)):
+        planner = Planner(None, PlannerConfig(fallback=False, margin_rounds=rounds))
+        retimed = planner._retimer(problem).retime(problem, line, planner.param.N)
+        _, cand, report = planner._project_keeping_margin(problem, line, retimed, {})
+        gap = pose_clearance(problem.arm, cand.q, problem.circles_array, problem.body).min()
+        if passes:
+            assert report.feasible and gap >= problem.clearance - MARGIN_SLACK
+        else:
+            assert report.reason == "clearance" and 0 < gap < problem.clearance - MARGIN_SLACK
+            assert verify(problem, replace(cand, status="ok")).feasible  # only the margin cut
     with pytest.raises(ValueError, match="margin_rounds"):
         PlannerConfig(margin_rounds=-1)
 
