@@ -113,8 +113,9 @@ class PlannerConfig:
     #: shortest paths of the rescue's joint-space grid planned as hypotheses too (about 10 ms
     #: for the grid: off by default, the rescue uses it when every hypothesis fails)
     grid_paths: int = 0
-    #: a hypothesis whose path the clearing cannot take out of a circle is replaced by the
-    #: shortest path of the rescue's grid (it goes through the circle: no such way exists)
+    #: a hypothesis whose path the clearing cannot take out of a circle (it goes through it:
+    #: no such way exists) is not projected; where it promised to be faster than every clear
+    #: one (`PROMISING`), the shortest path of the rescue's grid is planned in its place
     replace_uncleared: bool = True
     #: hypotheses projected and checked at most, in order of their retimed t_f
     projections: int = 3
