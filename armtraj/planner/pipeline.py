@@ -9,7 +9,9 @@
    network head, the straight joint-space line where it is free, optionally the shortest
    paths of a joint-space grid. Each path is fitted with a smooth spline, bent out of the
    circles it cuts (`armtraj.planner.path`) and retimed time-optimally within the torque,
-   speed and tool-speed limits (`armtraj.planner.retime`); then, in order of retimed t_f,
+   speed and tool-speed limits (`armtraj.planner.retime`); a path the clearing cannot take
+   out of a circle goes through it and is dropped (the grid's shortest path planned in its
+   place where it promised to be faster, ``replace_uncleared``); then, in order of retimed t_f,
    made dynamically exact by a Gauss-Newton projection (minimum-norm steps onto the
    collocation equations and boundary conditions, t_f fixed, stretched where the check finds
    the speed above its limit between knots) and checked. A path whose projected knots cut
