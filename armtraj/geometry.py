@@ -276,8 +276,7 @@ def keeps_clearance(
         return False
     if body is None:
         return True
-    unproved = body_gap_bounds(arm, q, body).min(axis=-1) < clearance
-    return not unproved.any() or bool(body_gaps(arm, q[unproved], body).min() >= clearance)
+    return bool(body_gaps_below(arm, q, body, clearance).min() >= clearance)
 
 
 def body_gap_bounds(arm: Arm, q: np.ndarray, body: Body) -> np.ndarray:

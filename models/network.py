@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
-from scipy.special import expit
+from scipy.special import expit, log_softmax
 from torch import nn
 
 CIRCLE_FEATURES = 6  #: x, y, r, distance, cos(angle), sin(angle)
@@ -181,9 +181,7 @@ class NumpyNet:
             y, logits = h[:, None], np.zeros((len(h), 1))
         else:
             y, logits = h[:, : K * D].reshape(len(h), K, D), h[:, K * D :]
-        shifted = logits - logits.max(axis=-1, keepdims=True)
-        scores = shifted - np.log(np.exp(shifted).sum(axis=-1, keepdims=True))
-        return y * s["out_std"] + s["out_mean"], scores
+        return y * s["out_std"] + s["out_mean"], log_softmax(logits, axis=-1)
 
 
 def _mlp_np(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
