@@ -1,11 +1,11 @@
 """Where the tasks of a job run: a local process pool (default) or a Ray cluster.
 
 Both take task indices in order and yield finished records in completion order. Both guard
-every task with a wall-time limit (``JobConfig.guard_s``) on top of the solver's own CPU limit:
-a task past it is recorded as ``failed`` and its worker is killed (local) or its Ray task is
-cancelled. A worker that dies is replaced and its task retried. Each worker process builds its
-solver once, with the factory ``task_solver`` names (`records.load_task_solver`; default
-`records.TaskSolver`).
+every task with a wall-time limit (``JobConfig.guard_s``, plus `RAY_START_S` on Ray) on top
+of the solver's own CPU limit: a task past it is recorded as ``failed`` and its worker is
+killed (local) or its Ray task is cancelled. A worker that dies is replaced and its task
+retried. Each worker process builds its solver once, with the factory ``task_solver`` names
+(`records.load_task_solver`; default `records.TaskSolver`).
 """
 
 from __future__ import annotations
@@ -49,6 +49,13 @@ def _environ(values: dict[str, str]) -> Iterator[None]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+#: s: a Ray task's clock starts when it is submitted, before Ray has started a worker process
+#: for it and the worker has imported armtraj and built its OCP (tens of seconds on a loaded
+#: machine). Without this allowance the first tasks were stopped for that, and each stop killed
+#: a worker that the next task had to start again.
+RAY_START_S = 120.0
 
 
 def time_limit_message(job: JobConfig) -> str:
@@ -224,7 +231,7 @@ def run_ray(
                     yield failed_record(job, index, died_message(), time.monotonic() - since)
             now = time.monotonic()
             for ref, (index, since) in list(inflight.items()):
-                if now - since > job.guard_s:
+                if now - since > job.guard_s + RAY_START_S:
                     ray.cancel(ref, force=True)
                     del inflight[ref]
                     yield failed_record(job, index, time_limit_message(job), job.guard_s)

@@ -163,7 +163,9 @@ class TaskSolver:
                 f"N={self.job.intervals}: not stored ({traj.status}: {traj.message})"
             )
             return failed_record(self.job, index, why, time.perf_counter() - began)
-        report = verify(problem, traj)
+        # The solver verified its answer already (the same call on the same t and tau): its
+        # report is reused, a whole simulation per task saved; the others are verified here.
+        report = traj.extra.get("verify") or verify(problem, traj).to_dict()
         wall = time.perf_counter() - began
         has_traj = len(traj.t) > 0
         return {
@@ -180,7 +182,7 @@ class TaskSolver:
             "starts_ok": int(traj.extra.get("starts_ok", 0)),
             "start_t_f": traj.extra.get("start_t_f", []),
             "modes": _mode_records(modes, self.job.intervals),
-            "verify": report.to_dict(),
+            "verify": report,
             "wall_time_s": wall,
             "solve_time_s": float(traj.solve_time_s),
         }

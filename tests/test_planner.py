@@ -345,20 +345,33 @@ def test_a_candidate_that_cuts_the_margin_is_cleared_again():
 
 
 def test_a_candidate_that_cuts_the_body_margin_is_cleared_off_the_body():
-    # hera-reach seed 0, task 131: the network's projected path keeps 5 mm from its circles
-    # but comes closer than that to the robot's top; the margin rounds clear it off the body.
+    # hera-reach seed 0, task 131, and a path that keeps 5 mm from its circles but comes
+    # closer than that to the robot's top (a network's path, its coefficients written here so
+    # the test does not depend on the shipped model): the margin rounds clear it off the body.
+    from scipy.interpolate import BSpline
+
+    from armtraj.planner.pipeline import Hypothesis
+
     problem = get_distribution("hera-reach").samples(0, 132)[131]
+    ctrl = [
+        [2.356, 0.0], [2.356, 0.0], [2.3806, -0.012], [2.3604, -0.021], [2.3621, -0.0483],
+        [2.3553, -0.0431], [2.3189, -0.1001], [2.3252, -0.1612], [2.3414, -0.2526],
+        [2.3206, -0.2928], [2.322, -0.376], [2.3014, -0.408], [2.244, -0.4393],
+        [2.17, -0.4541], list(problem.goal), list(problem.goal),
+    ]  # fmt: skip
+    knots = np.concatenate([[0.0] * 3, np.linspace(0.0, 1.0, 14), [1.0] * 3])
+    path = Hypothesis("network:0", BSpline(knots, np.array(ctrl), 3))
     body_gap = lambda traj: body_gaps(problem.arm, traj.q, problem.body).min()  # noqa: E731
-    strict = Planner(None, PlannerConfig(fallback=False, margin_rounds=0))
-    heads = strict.predict_heads([problem])[0]
-    first = strict._best_candidate(problem, strict._hypotheses(problem, heads), "project", {})
+    strict = Planner(None, PlannerConfig(fallback=False, margin_rounds=0, straight=False))
+    first = strict._best_candidate(problem, [path], "project", {})
     assert not first.passed and first.report.reason == "clearance"
     assert circle_gaps(problem.arm, first.trajectory.q, problem.circles_array).min() > 0.005
     assert body_gap(first.trajectory) < problem.clearance - MARGIN_SLACK
-    kept = Planner(None, PlannerConfig(fallback=False)).plan(problem, "project")
-    assert kept.status == "ok" and kept.plan.source == "network:0"
-    assert verify(problem, kept).feasible
-    assert body_gap(kept) >= problem.clearance - MARGIN_SLACK
+    planner = Planner(None, PlannerConfig(fallback=False, straight=False))
+    kept = planner._best_candidate(problem, [path], "project", {})
+    assert kept.passed and kept.source == "network:0"
+    assert verify(problem, kept.trajectory).feasible
+    assert body_gap(kept.trajectory) >= problem.clearance - MARGIN_SLACK
 
 
 def test_a_hypothesis_through_a_circle_gives_way_to_the_grids_path():
