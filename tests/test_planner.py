@@ -374,6 +374,39 @@ def test_a_candidate_that_cuts_the_body_margin_is_cleared_off_the_body():
     assert body_gap(kept.trajectory) >= problem.clearance - MARGIN_SLACK
 
 
+def test_knots_projected_over_the_speed_limits_slow_the_path_down_only_there():
+    # A bent path from rest to rest whose projected knots come out over the speed limits:
+    # retimed slower where they were (the local rounds), it passes faster than stretched
+    # in time as a whole.
+    from scipy.interpolate import BSpline
+
+    from armtraj.planner.path import _clamped_knots
+    from armtraj.planner.pipeline import Hypothesis
+
+    problem = Problem.from_dict(
+        {
+            "schema": "armtraj.problem/1",
+            "arm": "hera",
+            "start": [2.356, 0.0],
+            "goal": [1.704, 0.235],
+        }
+    )
+    m = 16
+    w = np.concatenate([[0.0, 0.0], np.linspace(0.0, 1.0, m - 2)[1:-1], [1.0, 1.0]])[:, None]
+    line = np.asarray(problem.start) + w * (np.asarray(problem.goal) - np.asarray(problem.start))
+    bent = BSpline(_clamped_knots(m), line + np.sin(np.pi * w) * [-0.367, 0.031], 3)
+    found = {}
+    for rounds in (0, 2):
+        planner = Planner(None, PlannerConfig(fallback=False, local_rounds=rounds))
+        stages = {}
+        found[rounds] = planner._best_candidate(
+            problem, [Hypothesis("network:0", bent)], "project", stages
+        )
+        assert found[rounds].passed
+    assert found[2].trajectory.t_f < 0.97 * found[0].trajectory.t_f
+    assert verify(problem, found[2].trajectory).feasible
+
+
 def test_a_hypothesis_through_a_circle_gives_way_to_the_grids_path():
     # The straight line through a circle in the middle of the links' sweep: the clearing
     # cannot take it out (it would have to go round the other way); the grid's shortest

@@ -69,6 +69,29 @@ def test_a_tool_speed_limit_slows_the_retimed_motion(case1):
     )
 
 
+def test_a_speed_scale_lowers_the_limits_only_where_it_is_set():
+    # The second half of a speed-limited line at 80% of the limits: the knots there keep to
+    # 80%, the first half runs at the full limit, and the motion takes longer, but less
+    # than the whole line at 80%.
+    problem = Problem.from_dict(
+        {"schema": "armtraj.problem/1", "arm": "hera", "start": [2.356, 0.0], "goal": [0.6, 0.0]}
+    )
+    retimer = Retimer(problem.arm)
+    path = line_path(problem.start, problem.goal, PathConfig())
+    free = retimer.retime(problem, path, 50)
+    grid = retimer.config.grid
+    half = np.where(np.arange(grid + 1) >= grid // 2, 0.8, 1.0)
+    slowed = retimer.retime(problem, path, 50, speed_scale=half)
+    vmax = np.asarray(problem.arm.velocity_limit)
+    at = retimer.grid_positions(path, slowed.q)
+    ratio = np.max(np.abs(slowed.qd) / vmax, axis=1)
+    assert np.all(np.diff(at) >= 0) and at[0] == 0 and at[-1] == grid
+    assert np.max(ratio[at > grid // 2]) <= 0.8 * (1 - retimer.config.speed_margin) + 1e-9
+    assert np.max(ratio[at < grid // 2]) > 0.95
+    uniform = retimer.retime(problem, path, 50, speed_scale=np.full(grid + 1, 0.8))
+    assert free.t_f < slowed.t_f < uniform.t_f
+
+
 def test_a_pose_that_gravity_pulls_harder_than_the_motors_hold_cannot_be_retimed():
     arm = Arm(
         lengths=(0.3, 0.3),

@@ -103,6 +103,9 @@ class FastReport:
     tool_speed_ratio: float | None = None  #: bound on the tool speed / limit
     joint_limit_gap: float | None = None  #: lower bound on the distance to a joint limit (rad)
     state_error: float = float("nan")  #: the estimated integration error, largest component
+    #: (N,) the speed bound of each interval over the limit, as ``speed_ratio`` of the whole
+    #: (the planner slows its path down where an interval is over)
+    interval_speed_ratio: np.ndarray | None = None
 
 
 def _failed(reason: str) -> FastReport:
@@ -238,7 +241,9 @@ class FastChecker:
         e_phi, e_omega = np.cumsum(e_q), np.cumsum(e_qd)
         lengths = np.asarray(arm.lengths)
 
-        speed = float(np.max((m.qd_bound.max(axis=0) + e_qd) / np.asarray(arm.velocity_limit)))
+        span_speed = np.max((m.qd_bound + e_qd) / np.asarray(arm.velocity_limit), axis=1)
+        interval_speed = span_speed.reshape(traj.n_intervals, -1).max(axis=1)
+        speed = float(interval_speed.max())
         if not speed <= 1 + SPEED_RTOL:
             fails.append("speed")
 
@@ -296,6 +301,7 @@ class FastChecker:
             tool_speed_ratio=tool_ratio,
             joint_limit_gap=joint_gap,
             state_error=float(m.error.max()),
+            interval_speed_ratio=interval_speed,
         )
 
     def _body_gap(self, body: Body, m: _Motion, reach, bend, e_pos) -> float:

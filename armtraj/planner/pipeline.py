@@ -123,6 +123,11 @@ class PlannerConfig:
     projections: int = 3
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
+    #: before those: rounds that retime the path with its speed (torque) limits lowered where
+    #: the projected knots, or the check between them, came out over them (where the
+    #: projection clipped a torque): a stretch slows the whole motion, these only the
+    #: stretch of path where it was over
+    local_rounds: int = 3
     #: rounds of clearing again, farther out, a path whose projected knots cut the margin
     margin_rounds: int = 3
     #: path samples of the clearing in those rounds: the first clearing's samples missed
@@ -534,7 +539,7 @@ class Planner:
         )
         with_body = False
         for round_ in range(self.config.margin_rounds + 1):
-            projected, cand, report = self._project(problem, retimed, stages)
+            projected, cand, report = self._project(problem, retimed, stages, path)
             if report is None or report.reason != "clearance":
                 break
             if round_ == self.config.margin_rounds:
@@ -558,23 +563,101 @@ class Planner:
             retimed = again
         return projected, cand, report
 
-    def _project(self, problem: Problem, retimed: Guess, stages: dict[str, float]):
+    def _project(
+        self,
+        problem: Problem,
+        retimed: Guess,
+        stages: dict[str, float],
+        path: BSpline | None = None,
+    ):
         """Projection and check of a retimed guess (with one speed repair): the projected
-        guess, its trajectory and the check's report."""
+        guess, its trajectory and the check's report.
+
+        With the ``path`` it was retimed from, a projection whose knots, or the check's
+        bound between them, come out over the speed limits retimes the path slower around
+        them (`local_rounds`) before anything stretches the whole motion in time."""
         cfg = self.config
         projector = self._projector(problem)
-        t1 = time.perf_counter()
-        projected = projector.project_within_limits(
-            problem, retimed, cfg.project_stretch, cfg.project_iterations, cfg.speed_rounds
-        )
-        stages["project_s"] = stages.get("project_s", 0.0) + time.perf_counter() - t1
-        cand = _trajectory(projected, "projected")
-        report = self._timed_check(problem, cand, stages)
+        vmax = np.asarray(problem.arm.velocity_limit)
+        tau_max = np.asarray(problem.arm.torque_limit)
+        limits = None  # the path's own limits, lowered where the motion came out over them
+        for round_ in range(cfg.local_rounds + 1):
+            local = path is not None and round_ < cfg.local_rounds
+            t1 = time.perf_counter()
+            projected, residual = projector.project(
+                problem, retimed, cfg.project_stretch, cfg.project_iterations
+            )
+            stages["project_s"] = stages.get("project_s", 0.0) + time.perf_counter() - t1
+            slower = None
+            if local and residual > 1e-8:
+                # a torque clipped at its limit left the dynamics unmet: less torque around
+                # the intervals where it was clipped
+                clipped = np.max(np.abs(projected.tau) / tau_max, axis=1) >= 1 - 1e-9
+                at_knots = np.append(clipped, False) | np.append(False, clipped)
+                slower = self._slower_where_over(
+                    problem, path, projected.q, limits, stages, torque=at_knots
+                )
+            elif local:
+                slower = self._slower_where_over(
+                    problem, path, projected.q, limits, stages,
+                    speed=np.max(np.abs(projected.qd) / vmax, axis=1),
+                )  # fmt: skip
+            if slower is None:
+                t1 = time.perf_counter()
+                projected = projector.within_limits(
+                    problem, projected, residual, cfg.project_iterations, cfg.speed_rounds
+                )
+                stages["project_s"] += time.perf_counter() - t1
+                cand = _trajectory(projected, "projected")
+                report = self._timed_check(problem, cand, stages)
+                if local and report is not None and report.reason == "speed":
+                    # over between the knots: each knot takes its intervals' worst bound
+                    over = report.interval_speed_ratio
+                    ratio = np.maximum(np.append(over, 0.0), np.append(0.0, over))
+                    slower = self._slower_where_over(
+                        problem, path, projected.q, limits, stages, speed=ratio
+                    )
+            if slower is None:
+                break
+            retimed, limits = slower
         if report is not None and report.reason == "speed":
             projected = self._within_speed(problem, projected, report.speed_ratio, stages)
             cand = _trajectory(projected, "projected")
             report = self._timed_check(problem, cand, stages)
         return projected, cand, report
+
+    def _slower_where_over(
+        self,
+        problem: Problem,
+        path: BSpline,
+        knots: np.ndarray,
+        limits: _PathLimits | None,
+        stages: dict[str, float],
+        speed: np.ndarray | None = None,
+        torque: np.ndarray | None = None,
+    ) -> tuple[Guess, _PathLimits] | None:
+        """The path retimed with its ``limits`` (None: the arm's) lowered around each knot
+        whose ``speed`` ratio to the limits is over `SPEED_ROOM` (by that knot's excess) or
+        that ``torque`` marks (by `TORQUE_STEP`); and the lowered limits. None where no knot
+        is over or no such timing exists. ``knots`` are the poses the ratios were measured
+        at, in order along the path."""
+        t0 = time.perf_counter()
+        retimer = self._retimer(problem)
+        limits = limits or _PathLimits.of_grid(retimer.config.grid)
+        if speed is not None:
+            over = speed > SPEED_ROOM
+            factor = (SPEED_ROOM - 1e-3) / np.maximum(speed, SPEED_ROOM)
+        else:
+            over, factor = torque, np.full(len(knots), TORQUE_STEP)
+        if not np.any(over):
+            return None
+        at = retimer.grid_positions(path, knots)
+        lowered = limits.lowered(at, over, factor, torque=speed is None)
+        again = retimer.retime(
+            problem, path, self.param.N, speed_scale=lowered.speed, torque_scale=lowered.torque
+        )
+        stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
+        return None if again is None else (again, lowered)
 
     def _within_speed(
         self, problem: Problem, guess: Guess, ratio: float, stages: dict[str, float]
@@ -603,6 +686,40 @@ class Planner:
         stages["check_s"] = stages.get("check_s", 0.0) + time.perf_counter() - began
         return report
 
+
+@dataclass(frozen=True)
+class _PathLimits:
+    """The speed and torque limits a path is retimed with, as fractions of the arm's, at the
+    retiming grid's points (lowered where a projection of its timing came out over them)."""
+
+    speed: np.ndarray
+    torque: np.ndarray
+
+    @classmethod
+    def of_grid(cls, intervals: int) -> _PathLimits:
+        return cls(np.ones(intervals + 1), np.ones(intervals + 1))
+
+    def lowered(
+        self, at: np.ndarray, over: np.ndarray, factor: np.ndarray, torque: bool
+    ) -> _PathLimits:
+        """The limits times ``factor[k]`` on the grid points between the neighbours of each
+        knot k that is ``over`` (``at``: each knot's grid point), the speed's or the torque's."""
+        was = self.torque if torque else self.speed
+        new = was.copy()
+        for k in np.flatnonzero(over):
+            lo, hi = at[max(k - 1, 0)], at[min(k + 1, len(at) - 1)] + 1
+            new[lo:hi] = np.minimum(new[lo:hi], was[at[k]] * factor[k])
+        return replace(self, torque=new) if torque else replace(self, speed=new)
+
+
+#: Knot speeds above this fraction of the limits are over (as for the projection's
+#: stretch, `Projector.within_limits`); the local slow-down aims 0.1% below it.
+SPEED_ROOM = 1 - 1e-3
+
+#: Where a projection clipped a torque at its limit, the path's torque limits are lowered by
+#: this factor around it (the projection's own remedy, a 1% stretch of the whole motion in
+#: time, leaves about 2% of torque everywhere)
+TORQUE_STEP = 0.98
 
 #: A hypothesis that goes through a circle and whose retimed t_f is this factor faster than
 #: every clear one's makes the planner try the grid's shortest path: a faster way round

@@ -156,8 +156,15 @@ class Projector:
         limit leaves the dynamics unmet) or node speeds exceed their limits, stretch t_f and
         project again (up to ``rounds`` times): speeds scale with 1 / t_f and torques roughly
         with 1 / t_f^2."""
-        vmax = np.asarray(problem.arm.velocity_limit)
         projected, residual = self.project(problem, guess, stretch, iterations)
+        return self.within_limits(problem, projected, residual, iterations, rounds)
+
+    def within_limits(
+        self, problem: Problem, projected: Guess, residual: float, iterations: int, rounds: int
+    ) -> Guess:
+        """`project_within_limits`'s rounds on a projection already made (with the
+        ``residual`` it left)."""
+        vmax = np.asarray(problem.arm.velocity_limit)
         for _ in range(rounds):
             ratio = float(np.max(np.abs(projected.qd) / vmax))
             if residual > 1e-8:

@@ -69,9 +69,21 @@ class Retimer:
             compiled(reachable_profile_function(n, self.config.grid + 1))
         )
 
-    def retime(self, problem, path: BSpline, N: int) -> Guess | None:
+    def retime(
+        self,
+        problem,
+        path: BSpline,
+        N: int,
+        speed_scale: np.ndarray | None = None,
+        torque_scale: np.ndarray | None = None,
+    ) -> Guess | None:
         """The fastest timing of ``path`` (a spline on s in [0, 1]) within the limits, sampled
         on N equal time intervals. None when no timing keeps the torques within their limits.
+
+        ``speed_scale``, ``torque_scale`` (grid + 1 factors in (0, 1], at the grid's points,
+        which are equally spaced in arc length): the joint-speed and torque limits scaled
+        there, to slow the path down where a projection of its timing came out over them
+        (`grid_positions`).
         """
         cfg = self.config
         arc = ArcPath(path)
@@ -85,7 +97,10 @@ class Retimer:
 
         arm = self.arm
         tau_hi = np.asarray(arm.torque_limit) * (1 - cfg.torque_margin)
+        tau_hi = np.outer(tau_hi, np.ones(cfg.grid + 1) if torque_scale is None else torque_scale)
         vmax = np.asarray(arm.velocity_limit) * (1 - cfg.speed_margin)
+        if speed_scale is not None:
+            vmax = vmax * np.asarray(speed_scale, float)[:, None]
         with np.errstate(divide="ignore"):
             x_max = np.min((vmax / np.abs(dq)) ** 2, axis=1)
             if problem.tool_speed_limit is not None:
@@ -97,6 +112,14 @@ class Retimer:
         if fail.item():
             return None
         return _sample(arc, sigma, x.ravel(), step, a, b, c, N)
+
+    def grid_positions(self, path: BSpline, q: np.ndarray) -> np.ndarray:
+        """The index of the grid point of `retime` nearest to each pose of ``q`` (poses in
+        order along the path, e.g. the knots of a projection of its timing)."""
+        arc = ArcPath(path)
+        points = arc.derivatives(np.linspace(0.0, arc.length, self.config.grid + 1))[0]
+        nearest = np.argmin(np.linalg.norm(q[:, None, :] - points[None], axis=2), axis=1)
+        return np.maximum.accumulate(nearest)  # in order along the path
 
 
 #: |alpha| or a denominator below this counts as zero in the eliminations.
@@ -192,22 +215,23 @@ def reachable_profile_function(n: int, points: int) -> ca.Function:
 
     ``a``, ``b``, ``c`` are n x points (the path-dynamics terms), ``x_max`` 1 x points (the
     speed limits' bound on x, zero at both ends), ``step`` 1 x (points - 1) the grid's
-    arc-length steps, ``tau_hi`` the torque limits (n). ``fail`` is nonzero when no timing
+    arc-length steps, ``tau_hi`` the torque limits (n x points). ``fail`` is nonzero when no timing
     keeps the torques within their limits."""
     G = points
     a, b, c = (ca.MX.sym(name, n, G) for name in ("a", "b", "c"))
     x_max, step, tau_hi = (
         ca.MX.sym("x_max", 1, G),
         ca.MX.sym("step", 1, G - 1),
-        ca.MX.sym("tau_hi", n),
+        ca.MX.sym("tau_hi", n, G),
     )
     back = list(range(G - 2, -1, -1))  # the backward pass runs from the goal to the start
     K_rev, fail = _backward_step(n).mapaccum(G - 1)(
-        0.0, a[:, back], b[:, back], c[:, back], x_max[:, back], step[:, back], tau_hi
+        0.0, a[:, back], b[:, back], c[:, back], x_max[:, back], step[:, back], tau_hi[:, back]
     )
     K = ca.horzcat(K_rev[:, list(range(G - 2, -1, -1))], 0.0)  # K at points 0 .. G-1
+    fwd = slice(0, G - 1)
     x_next = _forward_step(n).mapaccum(G - 1)(
-        0.0, K[:, : G - 1], K[:, 1:], a[:, : G - 1], b[:, : G - 1], c[:, : G - 1], step, tau_hi
+        0.0, K[:, fwd], K[:, 1:], a[:, fwd], b[:, fwd], c[:, fwd], step, tau_hi[:, fwd]
     )
     x = ca.horzcat(0.0, x_next)
     return ca.Function("reachable_profile", [a, b, c, x_max, step, tau_hi], [x, ca.mmax(fail)])
