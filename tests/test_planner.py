@@ -374,37 +374,42 @@ def test_a_candidate_that_cuts_the_body_margin_is_cleared_off_the_body():
     assert body_gap(kept.trajectory) >= problem.clearance - MARGIN_SLACK
 
 
-def test_knots_projected_over_the_speed_limits_slow_the_path_down_only_there():
-    # A bent path from rest to rest whose projected knots come out over the speed limits:
-    # retimed slower where they were (the local rounds), it passes faster than stretched
-    # in time as a whole.
+@pytest.mark.parametrize(
+    ("goal", "bend", "stalls"),
+    [([1.704, 0.235], [-0.367, 0.031], False), ([2.114, -0.048], [0.345, -0.168], True)],
+    ids=["speed", "torque"],
+)
+def test_a_projection_over_the_limits_slows_the_path_down_only_there(goal, bend, stalls):
+    # Bent paths from rest to rest: one whose projected knots come out over the speed
+    # limits, one whose projection clips a torque at its limit and stalls. Retimed with
+    # the limits lowered where it happened (the local rounds), each passes faster than
+    # stretched in time as a whole.
     from scipy.interpolate import BSpline
 
     from armtraj.planner.path import _clamped_knots
     from armtraj.planner.pipeline import Hypothesis
 
     problem = Problem.from_dict(
-        {
-            "schema": "armtraj.problem/1",
-            "arm": "hera",
-            "start": [2.356, 0.0],
-            "goal": [1.704, 0.235],
-        }
+        {"schema": "armtraj.problem/1", "arm": "hera", "start": [2.356, 0.0], "goal": goal}
     )
     m = 16
     w = np.concatenate([[0.0, 0.0], np.linspace(0.0, 1.0, m - 2)[1:-1], [1.0, 1.0]])[:, None]
     line = np.asarray(problem.start) + w * (np.asarray(problem.goal) - np.asarray(problem.start))
-    bent = BSpline(_clamped_knots(m), line + np.sin(np.pi * w) * [-0.367, 0.031], 3)
+    path = BSpline(_clamped_knots(m), line + np.sin(np.pi * w) * bend, 3)
     found = {}
-    for rounds in (0, 2):
+    for rounds in (0, 3):
         planner = Planner(None, PlannerConfig(fallback=False, local_rounds=rounds))
-        stages = {}
         found[rounds] = planner._best_candidate(
-            problem, [Hypothesis("network:0", bent)], "project", stages
+            problem, [Hypothesis("network:0", path)], "project", {}
         )
         assert found[rounds].passed
-    assert found[2].trajectory.t_f < 0.97 * found[0].trajectory.t_f
-    assert verify(problem, found[2].trajectory).feasible
+    retimed = planner._retimer(problem).retime(problem, planner._cleared(problem, path), 50)
+    cfg = planner.config
+    projector = planner._projector(problem)
+    _, residual = projector.project(problem, retimed, cfg.project_stretch, cfg.project_iterations)
+    assert (residual > 1e-8) == stalls  # the torque's case, or the speed's
+    assert found[3].trajectory.t_f < 0.97 * found[0].trajectory.t_f
+    assert verify(problem, found[3].trajectory).feasible
 
 
 def test_a_hypothesis_through_a_circle_gives_way_to_the_grids_path():
