@@ -574,8 +574,9 @@ class Planner:
         guess, its trajectory and the check's report.
 
         With the ``path`` it was retimed from, a projection whose knots, or the check's
-        bound between them, come out over the speed limits retimes the path slower around
-        them (`local_rounds`) before anything stretches the whole motion in time."""
+        bound between them, come out over the speed limits, or that clips a torque, retimes
+        the path slower around them (`local_rounds`) before anything stretches the whole
+        motion in time."""
         cfg = self.config
         projector = self._projector(problem)
         vmax = np.asarray(problem.arm.velocity_limit)
