@@ -86,4 +86,10 @@ class PlanRecord:
 
 
 def _check(report: FastReport | None) -> dict | None:
-    return None if report is None else asdict(report)
+    """The report's file form: its bounds over the whole trajectory (the per-interval speed
+    bounds are the planner's working data, not the answer's)."""
+    if report is None:
+        return None
+    d = asdict(report)
+    d.pop("interval_speed_ratio")
+    return d
