@@ -55,6 +55,19 @@ def test_retimed_trajectory_respects_the_limits_and_rests_at_both_ends(case1):
     assert again.t_f == pytest.approx(retimed.t_f, rel=1e-3)
 
 
+def test_a_timing_knows_its_t_f_before_it_is_sampled(case1):
+    # The planner ranks hypotheses by the unsampled timing's t_f: it must be the sampled one's.
+    problem, exact = case1
+    retimer = Retimer(problem.arm)
+    path = fit_path(_guess(exact), PathConfig())
+    timing = retimer.timing(problem, path)
+    sampled = timing.sample(exact.n_intervals)
+    assert timing.t_f == sampled.t_f
+    assert sampled.q.shape == (exact.n_intervals + 1, 2) and sampled.tau.shape == (50, 2)
+    again = retimer.retime(problem, path, exact.n_intervals)
+    assert again.t_f == sampled.t_f and np.array_equal(again.tau, sampled.tau)
+
+
 def test_a_tool_speed_limit_slows_the_retimed_motion(case1):
     problem, exact = case1
     path = fit_path(_guess(exact), PathConfig())

@@ -429,7 +429,7 @@ class Planner:
         timed, through = [], []
         for h in hypotheses:
             path = self._cleared(problem, h.path)
-            item = (retimer.retime(problem, path, self.param.N), path, h)
+            item = (retimer.timing(problem, path), path, h)
             uncleared = self.config.replace_uncleared and self._cuts_a_circle(problem, path)
             (through if uncleared else timed).append(item)
         if through and self.config.rescue is not None:
@@ -440,7 +440,7 @@ class Planner:
             if any(r is not None and r.t_f * PROMISING < fastest for r, _, _ in through):
                 for h in self._grid_hypotheses(problem, 1):
                     path = self._cleared(problem, h.path)
-                    timed.append((retimer.retime(problem, path, self.param.N), path, h))
+                    timed.append((retimer.timing(problem, path), path, h))
         timed = timed or through  # nothing else to plan: the network's own, as they are
         # The retimed t_f is what the projection keeps (up to its speed stretch): the order
         # of the final t_f. A path with no timing within the limits goes last, unretimed.
@@ -449,17 +449,20 @@ class Planner:
         first: tuple[Guess, _Candidate] | None = None
         best: tuple[Guess, _Candidate] | None = None
         tried = 0
-        for retimed, path, hyp in timed[: self.config.projections]:
+        for timing, path, hyp in timed[: self.config.projections]:
             if best is not None and (
-                retimed is None or retimed.t_f * WORTH_PROJECTING >= best[1].trajectory.t_f
+                timing is None or timing.t_f * WORTH_PROJECTING >= best[1].trajectory.t_f
             ):
                 break  # a passed candidate is about as fast as this path can become
-            if retimed is None and hyp.guess is None:
+            if timing is None and hyp.guess is None:
                 continue  # a path without a timing and no guess to project instead
             tried += 1
-            if retimed is None:
+            if timing is None:
                 projected, cand, report = self._project(problem, hyp.guess, stages)
             else:
+                t0 = time.perf_counter()
+                retimed = timing.sample(self.param.N)  # only the timings projected
+                stages["retime_s"] += time.perf_counter() - t0
                 projected, cand, report = self._project_keeping_margin(
                     problem, path, retimed, stages
                 )

@@ -85,6 +85,18 @@ class Retimer:
         there, to slow the path down where a projection of its timing came out over them
         (`grid_positions`).
         """
+        timing = self.timing(problem, path, speed_scale, torque_scale)
+        return None if timing is None else timing.sample(N)
+
+    def timing(
+        self,
+        problem,
+        path: BSpline,
+        speed_scale: np.ndarray | None = None,
+        torque_scale: np.ndarray | None = None,
+    ) -> Timing | None:
+        """The fastest timing of ``path`` as `retime` finds it, not yet sampled: its t_f is
+        known, and the planner samples only the timings it goes on to project."""
         cfg = self.config
         arc = ArcPath(path)
         if arc.length < 1e-9:
@@ -111,7 +123,12 @@ class Retimer:
         x, fail = self._profile(a.T, b.T, c.T, np.minimum(x_max, 1e12), step, tau_hi)
         if fail.item():
             return None
-        return _sample(arc, sigma, x.ravel(), step, a, b, c, N)
+        x = x.ravel()
+        speed = np.sqrt(np.maximum(x, 0.0))
+        dt = 2 * step / np.maximum(speed[:-1] + speed[1:], 1e-12)
+        if not np.all(np.isfinite(dt)) or np.any(dt > 1e3):
+            return None
+        return Timing(arc, sigma, x, speed, dt, a, b, c)
 
     def grid_positions(self, path: BSpline, q: np.ndarray) -> np.ndarray:
         """The index of the grid point of `retime` nearest to each pose of ``q`` (poses in
@@ -237,40 +254,58 @@ def reachable_profile_function(n: int, points: int) -> ca.Function:
     return ca.Function("reachable_profile", [a, b, c, x_max, step, tau_hi], [x, ca.mmax(fail)])
 
 
-def _sample(arc: ArcPath, s, x, step, a, b, c, N: int) -> Guess | None:
-    """Knot states and interval torques on N equal time intervals of the retimed path."""
-    speed = np.sqrt(np.maximum(x, 0.0))
-    dt = 2 * step / np.maximum(speed[:-1] + speed[1:], 1e-12)
-    if not np.all(np.isfinite(dt)) or np.any(dt > 1e3):
-        return None
-    t_grid = np.concatenate([[0.0], np.cumsum(dt)])
-    t_f = float(t_grid[-1])
-    accel = (x[1:] - x[:-1]) / (2 * step)  # constant sddot per grid interval
+@dataclass(frozen=True, eq=False)
+class Timing:
+    """A path's time-optimal x = sdot^2 on the retiming grid (`Retimer.timing`): its t_f,
+    and its samples on the OCP's grid on demand."""
 
-    def state(t: np.ndarray):
-        i = np.clip(np.searchsorted(t_grid, t, side="right") - 1, 0, len(step) - 1)
-        tau = t - t_grid[i]
-        s_t = np.minimum(s[i] + speed[i] * tau + 0.5 * accel[i] * tau**2, s[-1])
-        sd = np.maximum(speed[i] + accel[i] * tau, 0.0)
-        return s_t, sd, accel[i]
+    arc: ArcPath
+    sigma: np.ndarray  #: grid points, arc length
+    x: np.ndarray  #: sdot^2 there
+    speed: np.ndarray  #: sdot there
+    dt: np.ndarray  #: time of each grid interval
+    a: np.ndarray  #: the path-dynamics terms at the grid points (points x n)
+    b: np.ndarray
+    c: np.ndarray
 
-    t_knots = np.linspace(0.0, t_f, N + 1)
-    s_k, sd_k, _ = state(t_knots)
-    q, unit, _ = arc.derivatives(s_k)
-    qd = unit * sd_k[:, None]
-    qd[0] = qd[-1] = 0.0
-    # interval torque: the time average of tau(t) over each interval (midpoint-rule samples)
-    sub = 4
-    t_mid = t_knots[:-1, None] + (np.arange(sub) + 0.5)[None, :] / sub * (t_f / N)
-    s_m, sd_m, sdd_m = state(t_mid.ravel())
-    # the terms interpolated linearly in s between grid points, all of them at once
-    n = a.shape[1]
-    j = np.clip(np.searchsorted(s, s_m, side="right") - 1, 0, len(s) - 2)
-    frac = np.clip((s_m - s[j]) / (s[j + 1] - s[j]), 0.0, 1.0)[:, None]
-    abc = np.concatenate([a, b, c], axis=1)
-    terms = abc[j] + frac * (abc[j + 1] - abc[j])
-    tau = (
-        terms[:, :n] * sdd_m[:, None] + terms[:, n : 2 * n] * (sd_m**2)[:, None] + terms[:, 2 * n :]
-    )
-    tau = tau.reshape(N, sub, -1).mean(axis=1)
-    return Guess(t_f, q, qd, tau)
+    @property
+    def t_f(self) -> float:
+        return float(np.cumsum(self.dt)[-1])  # as `sample` adds them up
+
+    def sample(self, N: int) -> Guess:
+        """Knot states and interval torques on N equal time intervals."""
+        arc, s, x, speed, a, b, c = self.arc, self.sigma, self.x, self.speed, self.a, self.b, self.c
+        step = np.diff(s)
+        t_grid = np.concatenate([[0.0], np.cumsum(self.dt)])
+        t_f = float(t_grid[-1])
+        accel = (x[1:] - x[:-1]) / (2 * step)  # constant sddot per grid interval
+
+        def state(t: np.ndarray):
+            i = np.clip(np.searchsorted(t_grid, t, side="right") - 1, 0, len(step) - 1)
+            tau = t - t_grid[i]
+            s_t = np.minimum(s[i] + speed[i] * tau + 0.5 * accel[i] * tau**2, s[-1])
+            sd = np.maximum(speed[i] + accel[i] * tau, 0.0)
+            return s_t, sd, accel[i]
+
+        t_knots = np.linspace(0.0, t_f, N + 1)
+        s_k, sd_k, _ = state(t_knots)
+        q, unit, _ = arc.derivatives(s_k)
+        qd = unit * sd_k[:, None]
+        qd[0] = qd[-1] = 0.0
+        # interval torque: the time average of tau(t) over each interval (midpoint-rule samples)
+        sub = 4
+        t_mid = t_knots[:-1, None] + (np.arange(sub) + 0.5)[None, :] / sub * (t_f / N)
+        s_m, sd_m, sdd_m = state(t_mid.ravel())
+        # the terms interpolated linearly in s between grid points, all of them at once
+        n = a.shape[1]
+        j = np.clip(np.searchsorted(s, s_m, side="right") - 1, 0, len(s) - 2)
+        frac = np.clip((s_m - s[j]) / (s[j + 1] - s[j]), 0.0, 1.0)[:, None]
+        abc = np.concatenate([a, b, c], axis=1)
+        terms = abc[j] + frac * (abc[j + 1] - abc[j])
+        tau = (
+            terms[:, :n] * sdd_m[:, None]
+            + terms[:, n : 2 * n] * (sd_m**2)[:, None]
+            + terms[:, 2 * n :]
+        )
+        tau = tau.reshape(N, sub, -1).mean(axis=1)
+        return Guess(t_f, q, qd, tau)
