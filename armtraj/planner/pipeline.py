@@ -53,6 +53,7 @@ from armtraj.check.certificate import CertifyConfig, proves_disconnected
 from armtraj.check.fastcheck import FastChecker, FastReport
 from armtraj.geometry import circle_gaps, keeps_clearance
 from armtraj.ocp.exact import solve
+from armtraj.ocp.homotopy import same_mode, signature
 from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.ocp.transcription import MinTimeOCP, solve_body_lazily
@@ -66,7 +67,7 @@ from armtraj.planner.path import (
 )
 from armtraj.planner.projection import Projector, stretched
 from armtraj.planner.result import PlanRecord, Rejected
-from armtraj.planner.retime import RetimeConfig, Retimer
+from armtraj.planner.retime import RetimeConfig, Retimer, Timing
 from armtraj.problem import Problem
 from armtraj.trajectory import Guess, Trajectory
 
@@ -121,6 +122,9 @@ class PlannerConfig:
     replace_uncleared: bool = True
     #: hypotheses projected and checked at most, in order of their retimed t_f
     projections: int = 3
+    #: refine mode: local optima (modes) refined at most, the winner's and the next
+    #: hypotheses' in other modes (a refinement cannot leave its start's mode)
+    refine_modes: int = 2
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
     #: before those: rounds that retime the path with its speed (torque) limits lowered where
@@ -146,8 +150,8 @@ class PlannerConfig:
             raise ValueError("PlannerConfig.time_budget_s: must be positive (or None)")
         if (self.heads is not None and self.heads < 1) or self.grid_paths < 0:
             raise ValueError("PlannerConfig: heads must be positive (or None), grid_paths >= 0")
-        if self.projections < 1:
-            raise ValueError("PlannerConfig.projections: at least 1")
+        if self.projections < 1 or self.refine_modes < 1:
+            raise ValueError("PlannerConfig: projections and refine_modes must be at least 1")
         if self.margin_rounds < 0 or self.margin_samples < 2:
             raise ValueError("PlannerConfig: margin_rounds >= 0, margin_samples >= 2")
         if not 1.0 <= self.project_stretch < 1.2:
@@ -423,14 +427,19 @@ class Planner:
         """The mode's candidate from several hypotheses: each path fitted, cleared and
         retimed; then, in order of retimed t_f, projected and checked (at most
         ``projections``) while the next could be faster than the fastest that passed; in
-        refine mode the winner is refined."""
+        refine mode the winner is refined, and so are the next in other modes
+        (`_refined_other_modes`)."""
         t0 = time.perf_counter()
         retimer = self._retimer(problem)
         timed, through = [], []
         for h in hypotheses:
             path = self._cleared(problem, h.path)
             item = (retimer.timing(problem, path), path, h)
-            uncleared = self.config.replace_uncleared and self._cuts_a_circle(problem, path)
+            # a path the clearing left as it was clears every circle at its samples
+            moved = path is not h.path or problem.clearance < self.config.path.clear_tolerance
+            uncleared = (
+                self.config.replace_uncleared and moved and self._cuts_a_circle(problem, path)
+            )
             (through if uncleared else timed).append(item)
         if through and self.config.rescue is not None:
             # A path the clearing could not take out of a circle goes through it: no such
@@ -448,37 +457,103 @@ class Planner:
         stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
         first: tuple[Guess, _Candidate] | None = None
         best: tuple[Guess, _Candidate] | None = None
-        tried = 0
-        for timing, path, hyp in timed[: self.config.projections]:
+        winner = 0  # best's place in ``timed``
+        done: dict[int, tuple[Guess, _Candidate]] = {}  # the projected, by place in ``timed``
+        for place, (timing, _, hyp) in enumerate(timed[: self.config.projections]):
             if best is not None and (
                 timing is None or timing.t_f * WORTH_PROJECTING >= best[1].trajectory.t_f
             ):
                 break  # a passed candidate is about as fast as this path can become
             if timing is None and hyp.guess is None:
                 continue  # a path without a timing and no guess to project instead
-            tried += 1
-            if timing is None:
-                projected, cand, report = self._project(problem, hyp.guess, stages)
-            else:
-                t0 = time.perf_counter()
-                retimed = timing.sample(self.param.N)  # only the timings projected
-                stages["retime_s"] += time.perf_counter() - t0
-                projected, cand, report = self._project_keeping_margin(
-                    problem, path, retimed, stages
-                )
-            found = _Candidate(cand, report, source=hyp.source, hypotheses=len(hypotheses))
+            projected, found = done[place] = self._projected(
+                problem, timed[place], len(hypotheses), stages
+            )
             first = first or (projected, found)
             # Keeping the margin can slow a path down past the next one's retimed t_f: the
             # next is tried too, and the fastest that passes wins.
-            if found.passed and (best is None or cand.t_f < best[1].trajectory.t_f):
-                best = (projected, found)
+            if found.passed and (best is None or found.trajectory.t_f < best[1].trajectory.t_f):
+                best, winner = (projected, found), place
         assert first is not None
         # none passed: go on from the most promising hypothesis
         projected, found = best or first
-        found = replace(found, tried=tried)
+        found = replace(found, tried=len(done))
         if mode != "refine":
             return found
-        return self._refined(problem, projected, found, stages)
+        refined = self._refined(problem, projected, found, stages)
+        predicted = [h.guess.t_f for h in hypotheses if h.guess is not None]
+        if best is None or refined.trajectory.t_f <= SUSPECT * min(predicted, default=math.inf):
+            return refined  # as fast as the network expected an optimum to be
+        return self._refined_other_modes(
+            problem, timed, done, winner, refined, len(hypotheses), stages
+        )
+
+    def _projected(
+        self,
+        problem: Problem,
+        item: tuple[Timing | None, BSpline, Hypothesis],
+        hypotheses: int,
+        stages: dict[str, float],
+    ) -> tuple[Guess, _Candidate]:
+        """One timed hypothesis sampled, projected (keeping the margin) and checked: the
+        projected guess and its candidate (the guess itself projected where the path has
+        no timing)."""
+        timing, path, hyp = item
+        if timing is None:
+            projected, cand, report = self._project(problem, hyp.guess, stages)
+        else:
+            t0 = time.perf_counter()
+            retimed = timing.sample(self.param.N)  # only the timings projected
+            stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
+            projected, cand, report = self._project_keeping_margin(problem, path, retimed, stages)
+        return projected, _Candidate(cand, report, source=hyp.source, hypotheses=hypotheses)
+
+    def _refined_other_modes(
+        self,
+        problem: Problem,
+        timed: list[tuple[Timing | None, BSpline, Hypothesis]],
+        done: dict[int, tuple[Guess, _Candidate]],
+        winner: int,
+        refined: _Candidate,
+        hypotheses: int,
+        stages: dict[str, float],
+    ) -> _Candidate:
+        """The refined winner, or the fastest refinement of the next hypotheses in other
+        modes (`refine_modes`): a refinement stays in its start's local optimum, and the
+        projections of two modes can be within a percent of each other while their optima
+        are far apart. Hypotheses are taken in order of retimed t_f while within
+        `REFINE_WORTH` of the projected ``winner`` (its place in ``timed``); a mode is told
+        by `same_mode` on the cleared paths, before anything is projected."""
+        cfg = self.config
+        arm, circles = problem.arm, problem.circles_array
+        samples = np.linspace(0.0, 1.0, cfg.path.clear_samples)
+
+        def mode(path: BSpline):
+            q = path(samples)
+            return q, signature(arm, q, circles)
+
+        modes = [mode(timed[winner][1])]
+        fastest = done[winner][1].trajectory.t_f
+        best, tried, iterations = refined, refined.tried, refined.iterations
+        for place, item in enumerate(timed[: cfg.projections]):
+            if len(modes) >= cfg.refine_modes:
+                break
+            if item[0] is None or item[0].t_f > REFINE_WORTH * fastest:
+                break  # in order of t_f: the rest are slower still
+            q, sig = mode(item[1])
+            if any(same_mode(q, sig, m_q, m_sig) for m_q, m_sig in modes):
+                continue
+            modes.append((q, sig))
+            projected, found = done.get(place) or self._projected(problem, item, hypotheses, stages)
+            tried += place not in done
+            if not found.passed:
+                continue
+            other = self._refined(problem, projected, found, stages)
+            tried += 1
+            iterations += other.iterations
+            if other.passed and (not best.passed or other.trajectory.t_f < best.trajectory.t_f):
+                best = other
+        return replace(best, tried=tried, iterations=iterations)
 
     def _refined(
         self, problem: Problem, projected: Guess, found: _Candidate, stages: dict[str, float]
@@ -734,6 +809,15 @@ PROMISING = 1.1
 #: factor faster (the projection keeps a retimed t_f to within its stretch; keeping the margin
 #: can slow a path by more).
 WORTH_PROJECTING = 1.01
+
+#: Refine mode: other modes are refined where the refined winner is this factor slower
+#: than the fastest of the network's predicted t_f (its median error is about 3%)
+SUSPECT = 1.05
+
+#: Refine mode: a hypothesis in another mode is refined too while its retimed t_f is
+#: within this factor of the winner's projection (paper case 2: projections 1% apart,
+#: their refinements 7%)
+REFINE_WORTH = 1.1
 
 #: How far (m) under the task's clearance a candidate's knots may come: the clearing's own
 #: tolerance (it leaves a path within 0.5 mm of the clearance as it is).
