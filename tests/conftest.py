@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from collections.abc import Callable
@@ -20,6 +21,16 @@ WALLED = {
     "circles": [[0.07 * np.cos(1.6), 0.07 * np.sin(1.6), 0.04]],
     "body": "hera",
 }
+
+
+@pytest.fixture(scope="session", autouse=True)
+def one_torch_thread():
+    """The tests' networks are tiny: one thread each, here and in the commands they run (on
+    two cores, torch's two threads beside a busy second core made a 300-step fit 95 s, not 8)."""
+    import torch
+
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
 
 
 @pytest.fixture

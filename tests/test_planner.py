@@ -15,6 +15,7 @@ from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.geometry import body_gaps, circle_gaps, pose_clearance
 from armtraj.models.checkpoint import load_model, save_model
+from armtraj.ocp.exact import solve
 from armtraj.paper import load_case
 from armtraj.planner.pipeline import MARGIN_SLACK, Planner, PlannerConfig, shipped_model_path
 from armtraj.problem import Problem
@@ -313,6 +314,10 @@ def test_answers_keep_the_clearance_at_their_knots(mode):
     assert traj.status == "ok" and verify(problem, traj).feasible
     gap = pose_clearance(problem.arm, traj.q, problem.circles_array, problem.body).min()
     assert gap >= problem.clearance - MARGIN_SLACK
+    if mode == "refine":
+        # The case's optimum bends the elbow up; a refinement of the other mode's candidate
+        # ends 8% slower, and `refine` refines the next hypothesis in another mode too.
+        assert traj.t_f <= 1.01 * solve(problem, starts=4).t_f
 
 
 def test_a_candidate_that_cuts_the_margin_is_cleared_again():
