@@ -68,6 +68,7 @@ class Retimer:
         self._profile = BufferedFunction(
             compiled(reachable_profile_function(n, self.config.grid + 1))
         )
+        self._last: tuple[BSpline, tuple | None] | None = None  # see `_geometry`
 
     def retime(
         self,
@@ -98,12 +99,10 @@ class Retimer:
         """The fastest timing of ``path`` as `retime` finds it, not yet sampled: its t_f is
         known, and the planner samples only the timings it goes on to project."""
         cfg = self.config
-        arc = ArcPath(path)
-        if arc.length < 1e-9:
+        geometry = self._geometry(path)
+        if geometry is None:
             return None
-        sigma = np.linspace(0.0, arc.length, cfg.grid + 1)
-        q, dq, ddq = arc.derivatives(sigma)
-        a, b, c, tool2 = (m.T for m in self._terms(q.T, dq.T, ddq.T))
+        arc, sigma, _, dq, (a, b, c, tool2) = geometry
         if not all(np.all(np.isfinite(m)) for m in (a, b, c, tool2)):
             return None
 
@@ -133,10 +132,28 @@ class Retimer:
     def grid_positions(self, path: BSpline, q: np.ndarray) -> np.ndarray:
         """The index of the grid point of `retime` nearest to each pose of ``q`` (poses in
         order along the path, e.g. the knots of a projection of its timing)."""
-        arc = ArcPath(path)
-        points = arc.derivatives(np.linspace(0.0, arc.length, self.config.grid + 1))[0]
+        geometry = self._geometry(path)
+        if geometry is None:  # a path that does not move: every pose is its start
+            return np.zeros(len(q), int)
+        points = geometry[2]
         nearest = np.argmin(np.linalg.norm(q[:, None, :] - points[None], axis=2), axis=1)
         return np.maximum.accumulate(nearest)  # in order along the path
+
+    def _geometry(self, path: BSpline):
+        """The path's arc-length parametrisation, grid, q and dq/dsigma there and the
+        path-dynamics terms (points x n each; None for a path that does not move). The
+        planner retimes one path several times with other limits (`retime`'s scales): the
+        last path's are kept."""
+        if self._last is not None and self._last[0] is path:
+            return self._last[1]
+        arc = ArcPath(path)
+        geometry = None
+        if arc.length >= 1e-9:
+            sigma = np.linspace(0.0, arc.length, self.config.grid + 1)
+            q, dq, ddq = arc.derivatives(sigma)
+            geometry = (arc, sigma, q, dq, tuple(m.T for m in self._terms(q.T, dq.T, ddq.T)))
+        self._last = (path, geometry)
+        return geometry
 
 
 #: |alpha| or a denominator below this counts as zero in the eliminations.
