@@ -481,7 +481,7 @@ class Planner:
         if mode != "refine":
             return found
         refined = self._refined(problem, projected, found, stages)
-        predicted = [h.guess.t_f for h in hypotheses if h.guess is not None]
+        predicted = [h.guess.t_f for h in hypotheses if h.source.startswith("network")]
         if best is None or refined.trajectory.t_f <= SUSPECT * min(predicted, default=math.inf):
             return refined  # as fast as the network expected an optimum to be
         return self._refined_other_modes(
