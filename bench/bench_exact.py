@@ -4,7 +4,8 @@ Prints the median and p95 wall time per solve, tasks per second, the status coun
 verifier's pass rate, for each `OCPConfig.lazy_body` setting (by default both, each task
 solved with each in turn, and how often they agree on t_f). The one-off OCP build of each
 problem structure (number of circles, with and without the body) is measured separately
-(``ocp_for`` per structure before the timed loop) and excluded from the solve times.
+(``ocp_for`` per structure before the timed loop) and excluded from the solve times, as is
+the compiled NLP's one-off build (waited for; ``ARMTRAJ_CODEGEN=kernels`` times the VM).
 
 Usage::
 
@@ -54,15 +55,18 @@ def run(cfg: BenchConfig) -> dict:
     configs = {lazy: OCPConfig(lazy_body=lazy) for lazy in cfg.lazy_body}
     # Build each structure's IPOPT solver once up front, for every setting (solve reuses the
     # cached one), timed apart: with and without the body's rows.
-    build = {}
+    build, compiled = {}, []
     for k in sorted({len(p.circles) for p in problems}):
         example = next(p for p in problems if len(p.circles) == k)
         for body in {example.body, None}:
             began = time.perf_counter()
-            for config in configs.values():
-                ocp_for(replace(Structure.of(example), body=body), config).solver  # noqa: B018
+            ocps = [ocp_for(replace(Structure.of(example), body=body), c) for c in configs.values()]
+            for ocp in ocps:
+                ocp.solver  # noqa: B018
             name = f"{k}{'' if body else ' (no body)'}"
             build[name] = (time.perf_counter() - began) / len(configs)
+            # the compiled NLP is timed, not its one-off build (ARMTRAJ_CODEGEN=kernels: the VM)
+            compiled += [ocp.wait_compiled() for ocp in ocps]
     times = {lazy: [] for lazy in configs}
     answers: dict[bool, list] = {lazy: [] for lazy in configs}
     for problem in problems:  # the settings interleaved: both see the same machine
@@ -73,6 +77,7 @@ def run(cfg: BenchConfig) -> dict:
             ok = traj.status == "ok" and is_feasible(verify(problem, traj), traj)
             answers[lazy].append((traj.status, traj.t_f if ok else None))
     res: dict = {"config": asdict(cfg), "machine": platform.processor() or platform.machine()}
+    res["nlp"] = "compiled" if all(compiled) else "vm" if not any(compiled) else "mixed"
     for lazy in configs:
         t = np.asarray(times[lazy])
         statuses = Counter(status for status, _ in answers[lazy])
@@ -119,7 +124,10 @@ def main() -> None:
     lazy = {"both": (True, False), "on": (True,), "off": (False,)}[args.lazy_body]
     cfg = BenchConfig(args.n, args.seed, args.starts, args.distribution, lazy)
     res = run(cfg)
-    print(f"exact solve, {cfg.n} {cfg.distribution} tasks (seed {cfg.seed}, starts {cfg.starts})")
+    print(
+        f"exact solve, {cfg.n} {cfg.distribution} tasks (seed {cfg.seed}, starts {cfg.starts}), "
+        f"NLP {res['nlp']}"
+    )
     for setting in lazy:
         r = res[f"lazy_body={setting}"]
         print(f"lazy_body={setting}")

@@ -33,6 +33,13 @@ def one_torch_thread():
     torch.set_num_threads(1)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def nlp_in_the_vm():
+    """The solver's NLP in CasADi's VM here and in the commands the tests run: its compiled
+    library takes a core for a minute per structure (tests/test_codegen.py builds a small one)."""
+    os.environ["ARMTRAJ_CODEGEN"] = "kernels"
+
+
 @pytest.fixture
 def walled() -> dict:
     """A task whose goal no collision-free path reaches (as a problem dict)."""

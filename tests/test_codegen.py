@@ -83,3 +83,53 @@ def test_buffered_call_rejects_sparse_outputs():
     x = ca.SX.sym("x", 3)
     with pytest.raises(ValueError, match="sparse"):
         BufferedFunction(ca.Function("diag", [x], [ca.diag(x)]))
+
+
+def _small_ocp():
+    """A hera task with two circles and the body on a 6-interval grid: its NLP compiles in
+    seconds."""
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
+    from armtraj.ocp.structure import OCPConfig, Structure
+    from armtraj.ocp.transcription import MinTimeOCP
+
+    problem = get_distribution("hera-reach").samples(3, 9)[8]
+    structure = Structure.of(problem)
+    ocp = MinTimeOCP(structure, OCPConfig(N=6))
+    guess = path_guess(problem, seed_paths(problem, SeedConfig(), 1)[0], ocp.N, SeedConfig())
+    return ocp, problem, guess, lambda: MinTimeOCP(structure, OCPConfig(N=6))
+
+
+def test_the_solver_on_the_compiled_nlp_takes_the_vms_iterates(cache):
+    ocp, problem, guess, again = _small_ocp()
+    in_vm = ocp.solve(problem, guess).trajectory  # while the background build runs
+    assert ocp.wait_compiled(timeout_s=300), ocp._nlp_build.failed()
+    fast = ocp.solve(problem, guess).trajectory
+    assert fast.status == in_vm.status == "ok"
+    assert fast.iterations == in_vm.iterations
+    assert fast.t_f == in_vm.t_f  # the same operations in the same order: the same bits
+    np.testing.assert_array_equal(fast.q, in_vm.q)
+    later = again()  # a later OCP of the same NLP loads the library, builds nothing
+    assert later._nlp_build.ready() is not None and later._nlp_build._builder is None
+    assert sorted(p.suffix for p in (cache / "nlp").iterdir()) == [".lock", ".slot", ".so"]
+
+
+def test_a_failed_nlp_build_is_recorded_and_the_vm_solves(cache, monkeypatch, tmp_path):
+    broken = tmp_path / "cc"
+    broken.write_text("#!/bin/sh\necho 'no space left' >&2\nexit 1\n")
+    broken.chmod(0o755)
+    monkeypatch.setenv("CC", str(broken))
+    ocp, problem, guess, again = _small_ocp()
+    assert not ocp.wait_compiled(timeout_s=300)
+    assert "no space left" in ocp._nlp_build.failed()
+    assert ocp.solve(problem, guess).trajectory.status == "ok"
+    assert again()._nlp_build._builder is None  # not retried at once
+
+
+def test_codegen_kernels_leaves_the_nlp_in_the_vm(cache, monkeypatch):
+    monkeypatch.setenv("ARMTRAJ_CODEGEN", "kernels")
+    ocp, problem, guess, _ = _small_ocp()
+    assert ocp.solve(problem, guess).trajectory.status == "ok"
+    assert not ocp.wait_compiled(timeout_s=5)
+    assert not (cache / "nlp").exists()
+    assert compiled(_function()).is_a("External")  # the kernels are still compiled

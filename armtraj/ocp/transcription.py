@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property, lru_cache
@@ -39,6 +40,7 @@ import casadi as ca
 import numpy as np
 
 from armtraj.arm import MOUNT_RADIUS, joint_positions_np
+from armtraj.codegen import NlpBuild
 from armtraj.geometry import Body, keeps_clearance
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.problem import Problem
@@ -242,6 +244,7 @@ class MinTimeOCP:
         self._deadline = _Deadline(self.n_w, self.n_g, nlp["p"].numel())
         opts["iteration_callback"] = self._deadline
         self._nlp, self._solver_options = nlp, opts
+        self._compiled_solver: ca.Function | None = None
 
     def _radau_residual(self, model, tau_max: np.ndarray) -> ca.Function:
         """Radau IIA collocation of one interval in inverse-dynamics form (no mass-matrix solve).
@@ -275,10 +278,39 @@ class MinTimeOCP:
             rows.append(model.mass_matrix(qj) @ slope[n:] - h * (tau - bias))
         return ca.Function("radau", [x0, z, x1, u, h], [ca.vertcat(*rows)])
 
-    @cached_property
+    @property
     def solver(self) -> ca.Function:
-        """The IPOPT solver, built on first use (a second or so): the planner's projection
-        uses this OCP's collocation equations without ever solving it."""
+        """The IPOPT solver, built on first use: on the compiled NLP once its library is built
+        (`codegen.NlpBuild`: a minute in a background process, once per machine), in CasADi's
+        VM until then (a second to build; the same iterates, about 1.7x slower). The
+        planner's projection uses this OCP's collocation equations without ever solving it."""
+        if self._compiled_solver is None:
+            library = self._nlp_build.ready()
+            if library is not None:
+                try:
+                    self._compiled_solver = ca.nlpsol(
+                        "armtraj_ocp", "ipopt", str(library), self._solver_options
+                    )
+                except RuntimeError as err:  # a library that does not load: the VM, said once
+                    self._nlp_build.library = None
+                    message = f"armtraj: {library} does not load ({err}); using CasADi's VM"
+                    warnings.warn(message, RuntimeWarning, stacklevel=2)
+        return self._vm_solver if self._compiled_solver is None else self._compiled_solver
+
+    def wait_compiled(self, timeout_s: float = 900.0) -> bool:
+        """Block until the compiled NLP is in use (benchmarks time it, not the build);
+        False if it cannot be built here (no compiler, ``ARMTRAJ_CODEGEN``) or in time."""
+        self._nlp_build.wait(timeout_s)
+        return self.solver is self._compiled_solver
+
+    @cached_property
+    def _nlp_build(self) -> NlpBuild:
+        nlp = self._nlp
+        io = [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]
+        return NlpBuild(ca.Function("nlp", *io, ["x", "p"], ["f", "g"]))
+
+    @cached_property
+    def _vm_solver(self) -> ca.Function:
         return ca.nlpsol("armtraj_ocp", "ipopt", self._nlp, self._solver_options)
 
     # ------------------------------------------------------------------------------------
@@ -429,10 +461,11 @@ class MinTimeOCP:
             args["lam_x0"] = guess.lam_x
         if guess.lam_g is not None and len(guess.lam_g) == self.n_g:
             args["lam_g0"] = guess.lam_g
+        solver = self.solver  # one solver for the call and its stats
         started = time.perf_counter()
         self._deadline.deadline = deadline
         try:
-            sol = self.solver(**args)
+            sol = solver(**args)
         except RuntimeError as err:  # evaluation errors (NaN) end as a recorded failure
             failure = Trajectory.failure(
                 self.n,
@@ -445,7 +478,7 @@ class MinTimeOCP:
         finally:
             self._deadline.deadline = None
         elapsed = time.perf_counter() - started
-        stats = self.solver.stats()
+        stats = solver.stats()
         ret = stats.get("return_status", "unknown")
         t_f, x_nodes, u = self.unpack(sol["x"])
         if ret in IPOPT_OK:
