@@ -42,8 +42,9 @@ CFLAGS = ("-O2", "-shared", "-fPIC")
 #: Flags for the NLP's derivatives: -O1 runs them 2-4x faster than the VM and compiles the
 #: 16-19 MB of C in about a minute; -O0 is no faster than the VM, -O2 twice the compile.
 NLP_CFLAGS = ("-O1", "-shared", "-fPIC")
-#: A failed NLP build is tried again after this long (a compiler error is seldom transient).
-RETRY_FAILED_S = 1800.0
+#: NLPs whose C is larger stay in the VM: the body's rows at every node make 33 MB, which
+#: took gcc 6 GB and over 5 minutes (the NLP without them, 16-19 MB: 1.2-1.9 GB, 1-2 minutes).
+NLP_MAX_C_BYTES = 24_000_000
 
 
 def compiled(fn: ca.Function) -> ca.Function:
@@ -150,12 +151,10 @@ class NlpBuild:
         return None
 
     def failed(self) -> str | None:
-        """Why the build failed, if it did in the last `RETRY_FAILED_S` (then it is retried)."""
-        record = None if self.library is None else self.library.with_suffix(".failed")
+        """Why the library is not built, if its build failed or declined (over
+        `NLP_MAX_C_BYTES`): recorded beside it, not tried again until the record is removed."""
         try:
-            if record is None or time.time() - record.stat().st_mtime > RETRY_FAILED_S:
-                return None
-            return record.read_text()[-2000:]
+            return None if self.library is None else self.library.with_suffix(".failed").read_text()
         except FileNotFoundError:
             return None
 
@@ -205,6 +204,10 @@ def _build_nlp(source: Path, library: Path, compiler: str) -> None:
                 solver.generate_dependencies("nlp.c", {"with_header": False})
                 code = Path("nlp.c").read_bytes()
                 os.chdir(library.parent)
+            if len(code) > NLP_MAX_C_BYTES:
+                size = f"{len(code) / 1e6:.0f} MB of C, over NLP_MAX_C_BYTES"
+                library.with_suffix(".failed").write_text(f"not compiled: {size}; the VM solves")
+                return
             _compile(code, library, compiler, NLP_CFLAGS)
     except (OSError, RuntimeError, subprocess.CalledProcessError) as err:
         detail = getattr(err, "stderr", b"") or b""

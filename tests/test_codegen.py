@@ -123,7 +123,7 @@ def test_a_failed_nlp_build_is_recorded_and_the_vm_solves(cache, monkeypatch, tm
     assert not ocp.wait_compiled(timeout_s=300)
     assert "no space left" in ocp._nlp_build.failed()
     assert ocp.solve(problem, guess).trajectory.status == "ok"
-    assert again()._nlp_build._builder is None  # not retried at once
+    assert again()._nlp_build._builder is None  # not tried again
 
 
 def test_codegen_kernels_leaves_the_nlp_in_the_vm(cache, monkeypatch):
@@ -133,3 +133,20 @@ def test_codegen_kernels_leaves_the_nlp_in_the_vm(cache, monkeypatch):
     assert not ocp.wait_compiled(timeout_s=5)
     assert not (cache / "nlp").exists()
     assert compiled(_function()).is_a("External")  # the kernels are still compiled
+
+
+def test_an_nlp_over_the_size_cap_is_left_to_the_vm(cache, monkeypatch):
+    from armtraj import codegen
+
+    ocp, *_ = _small_ocp()
+    nlp = ocp._nlp
+    fn = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])
+    library = cache / "nlp" / "nlp-test.so"
+    library.parent.mkdir()
+    source = library.with_suffix(".casadi")
+    source.write_text(fn.serialize())
+    monkeypatch.setattr(codegen, "NLP_MAX_C_BYTES", 1000)
+    monkeypatch.chdir(cache)  # the build works in a folder of its own and leaves this one
+    codegen._build_nlp(source, library, "cc")  # in this process: the cap patched
+    assert not library.exists() and not source.exists()
+    assert "over NLP_MAX_C_BYTES" in library.with_suffix(".failed").read_text()
