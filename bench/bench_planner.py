@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,7 @@ from armtraj.eval.results import read_rows
 from armtraj.io import write_json
 from armtraj.ocp.exact import solve
 from armtraj.ocp.structure import Structure
+from armtraj.ocp.transcription import ocp_for
 from armtraj.paper import PAPER_CASES, load_case
 from armtraj.planner.pipeline import MODES, Planner, PlannerConfig
 from armtraj.trajectory import STATUSES
@@ -139,6 +140,12 @@ def main() -> None:
         planner.plan(p, "refine")
         bare.plan(p, "refine")
         solve(p)
+    # ... and every compiled NLP (`codegen.NlpBuild`; the planner's refine shares them)
+    structures = {
+        s for structure in one_per_structure for s in (structure, replace(structure, body=None))
+    }
+    compiled = sum(ocp_for(s).wait_compiled() for s in structures)
+    nlp = f"{compiled} of {len(structures)} NLPs compiled, the rest in CasADi's VM"
 
     cold, reference = [], []
     for k, p in enumerate(tasks):
@@ -241,7 +248,7 @@ def main() -> None:
     )
     print(
         f"exact cold single start: median {1e3 * cold_median:.1f} ms, "
-        f"p95 {1e3 * pct(cold, 95):.1f} ms"
+        f"p95 {1e3 * pct(cold, 95):.1f} ms ({nlp})"
     )
     print(
         "| mode | fallback | verified % | without fallback % | median ms | p95 ms | "
@@ -300,7 +307,13 @@ def main() -> None:
         )
         print(f"| {row['case']} | {row['exact_t_f']:.4f} | {cells} |")
     if args.json:
-        summary = {"cold_median_s": cold_median, "rows": rows, "n": len(tasks), "paper": paper}
+        summary = {
+            "cold_median_s": cold_median,
+            "nlp": nlp,
+            "rows": rows,
+            "n": len(tasks),
+            "paper": paper,
+        }
         write_json(args.json, {**summary, "solvable": len(solvable)})
 
 
