@@ -40,8 +40,9 @@ import numpy as np
 #: Flags for the generated code: -O2 is ~2x faster than -O0 here and compiles in seconds.
 CFLAGS = ("-O2", "-shared", "-fPIC")
 #: Flags for the NLP's derivatives: -O1 runs them 2-4x faster than the VM and compiles the
-#: 16-19 MB of C in about a minute; -O0 is no faster than the VM, -O2 twice the compile.
-NLP_CFLAGS = ("-O1", "-shared", "-fPIC")
+#: 16-19 MB of C in about a minute; -O0 is no faster than the VM, -O2 twice the compile. No
+#: fused multiply-adds (gcc's default where the CPU has them): the VM's results to the bit.
+NLP_CFLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
 #: NLPs whose C is larger stay in the VM: the body's rows at every node make 33 MB, which
 #: took gcc 6 GB and over 5 minutes (the NLP without them, 16-19 MB: 1.2-1.9 GB, 1-2 minutes).
 NLP_MAX_C_BYTES = 24_000_000
