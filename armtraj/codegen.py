@@ -135,8 +135,11 @@ class NlpBuild:
         if library.exists() or self.failed():
             return
         library.parent.mkdir(parents=True, exist_ok=True)
-        source = library.with_name(f"{library.stem}-{os.getpid()}.casadi")
-        source.write_text(spec)
+        # a source of its own: two OCPs of one NLP in a process start two builders
+        handle, name = tempfile.mkstemp(".casadi", f"{library.stem}-", library.parent)
+        with os.fdopen(handle, "w") as f:
+            f.write(spec)
+        source = Path(name)
         self._builder = subprocess.Popen(
             [sys.executable, "-m", "armtraj.codegen", str(source), str(library), compiler],
             stdin=subprocess.DEVNULL,
@@ -210,9 +213,11 @@ def _build_nlp(source: Path, library: Path, compiler: str) -> None:
                 library.with_suffix(".failed").write_text(f"not compiled: {size}; the VM solves")
                 return
             _compile(code, library, compiler, NLP_CFLAGS)
-    except (OSError, RuntimeError, subprocess.CalledProcessError) as err:
+    except (RuntimeError, subprocess.CalledProcessError) as err:  # CasADi's or gcc's: lasting
         detail = getattr(err, "stderr", b"") or b""
         library.with_suffix(".failed").write_text(f"{err}\n{detail.decode(errors='replace')}")
+    except OSError:
+        pass  # the file system's (a full disk, a removed cache): the next process tries again
     finally:
         source.unlink(missing_ok=True)
 

@@ -103,7 +103,10 @@ def _small_ocp():
 def test_the_solver_on_the_compiled_nlp_takes_the_vms_iterates(cache):
     ocp, problem, guess, again = _small_ocp()
     in_vm = ocp.solve(problem, guess).trajectory  # while the background build runs
+    twin = again()  # the same NLP in this process: a second builder, which leaves it to the first
+    twin.solve(problem, guess)
     assert ocp.wait_compiled(timeout_s=300), ocp._nlp_build.failed()
+    assert twin.wait_compiled(timeout_s=60)
     fast = ocp.solve(problem, guess).trajectory
     assert fast.status == in_vm.status == "ok"
     assert fast.iterations == in_vm.iterations
