@@ -78,7 +78,8 @@ MODES = ("raw", "project", "refine")
 #: a loose optimality tolerance (with a tight one on the constraints) stops it once the time
 #: stops improving; the check judges the result. Measured on 30 hera-reach tasks from the
 #: projected prediction: 9 iterations median instead of 25 (the exact solver's defaults),
-#: t_f within 0.04% of the exact optimum at the median.
+#: t_f within 0.04% of the exact optimum at the median. Five acceptable iterations in a row,
+#: not two: two stopped paper cases 2 and 4 at +0.42 and +0.51% (five: within 0.05%).
 REFINE_IPOPT = {
     "mu_strategy": "monotone",
     "mu_init": 1e-5,
@@ -90,7 +91,7 @@ REFINE_IPOPT = {
     "constr_viol_tol": 1e-8,
     "acceptable_tol": 1e-3,
     "acceptable_constr_viol_tol": 1e-8,
-    "acceptable_iter": 2,
+    "acceptable_iter": 5,
 }
 
 
@@ -98,7 +99,8 @@ REFINE_IPOPT = {
 class PlannerConfig:
     """How the planner turns a prediction into a checked trajectory."""
 
-    refine_iterations: int = 40  #: IPOPT iteration cap in refine mode
+    #: IPOPT iteration cap in refine mode: 40 left one benchmark task of 170 at +9.4%
+    refine_iterations: int = 80
     project_iterations: int = 8  #: Gauss-Newton steps in projection (fewer once converged)
     project_stretch: float = 1.001  #: t_f stretch before projection: margin on speed limits
     fallback_starts: int = 4  #: multi-start count of the exact fallback
