@@ -43,8 +43,8 @@ CFLAGS = ("-O2", "-shared", "-fPIC")
 #: 16-19 MB of C in about a minute; -O0 is no faster than the VM, -O2 twice the compile. No
 #: fused multiply-adds (gcc's default where the CPU has them): the VM's results to the bit.
 NLP_CFLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
-#: NLPs whose C is larger stay in the VM: the body's rows at every node make 33 MB, which
-#: took gcc 6 GB and over 5 minutes (the NLP without them, 16-19 MB: 1.2-1.9 GB, 1-2 minutes).
+#: NLPs whose C is larger stay in the VM: the body's rows inlined at every node made 33 MB,
+#: which took gcc 6 GB and over 5 minutes (16-20 MB: 1.2-2 GB, 1-2 minutes).
 NLP_MAX_C_BYTES = 24_000_000
 
 

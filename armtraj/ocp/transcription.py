@@ -211,7 +211,11 @@ class MinTimeOCP:
                 for s in np.linspace(0.0, 1.0, self.config.body_points):
                     pt = a + s * (b - a)
                     rows.append(pt[1] - _soft_body_height(structure.body, pt[0]))
-            above = ca.Function("above_body", [qa], [ca.vertcat(*rows)])
+            # Called at each node, not inlined: its C (and its derivatives') once instead of
+            # K + 1 times, 32 -> 20 MB for the NLP, small enough to compile (`NlpBuild`);
+            # the same iterates, 1.5x slower in the VM, 2-3x faster compiled.
+            opts = {"never_inline": True}
+            above = ca.Function("above_body", [qa], [ca.vertcat(*rows)], opts)
             add(above.map(K + 1)(X[:n, :]) - P_clear, "nonneg")  # knots and inner nodes
 
         # Tool speed at every collocation node.
