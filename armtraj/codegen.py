@@ -40,7 +40,7 @@ import numpy as np
 #: Flags for the generated code: -O2 is ~2x faster than -O0 here and compiles in seconds.
 CFLAGS = ("-O2", "-shared", "-fPIC")
 #: Flags for the NLP's derivatives: -O1 runs them 2-4x faster than the VM and compiles the
-#: 16-19 MB of C in about a minute; -O0 is no faster than the VM, -O2 twice the compile. No
+#: 16-20 MB of C in one to two minutes; -O0 is no faster than the VM, -O2 twice the compile. No
 #: fused multiply-adds (gcc's default where the CPU has them): the VM's results to the bit.
 NLP_CFLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
 #: NLPs whose C is larger stay in the VM: the body's rows inlined at every node made 33 MB,
