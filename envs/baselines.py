@@ -427,18 +427,25 @@ def load_policy(path: str | Path) -> Policy:
 class PDLaw:
     """Hand-written PD law for the acceleration action mode, blind to circles: a yardstick.
 
-    Asks for the speed ``gain * error / dt`` (capped at 90% of the limit) and the acceleration
-    that reaches it in one step, reading ``goal - q`` and ``qd / v_limit`` from the observation.
+    Asks for the speed ``error / dt - qd / 2`` (capped at 90% of the limit) and the
+    acceleration that reaches it in one step, reading ``goal - q`` and ``qd / v_limit`` from
+    the observation. The gains are the deadbeat ones for this env's steps, over which the
+    acceleration is held: the speed moves linearly from ``qd`` to the asked ``s``, so the step
+    covers ``(qd + s) dt / 2``, and asking ``e / dt - qd / 2`` leaves the error ``s dt / 2``
+    that the next step, asking zero, covers while stopping. Off the cap the law reaches the
+    goal at rest in two steps (on the model's inverse dynamics; the coupling within a step
+    leaves a small remainder that the next steps shrink). The proportional law ``0.5 e / dt``
+    it replaces only halved the error per step (docs/rl.md).
     """
 
-    def __init__(self, velocity_limit: np.ndarray, dt: float, gain: float = 0.5):
-        self.v, self.dt, self.gain = np.asarray(velocity_limit, float), dt, gain
+    def __init__(self, velocity_limit: np.ndarray, dt: float, speed_cap: float = 0.9):
+        self.v, self.dt, self.speed_cap = np.asarray(velocity_limit, float), dt, speed_cap
 
     def predict(self, obs: np.ndarray, deterministic: bool = True):
         """The action for ``obs`` and no state, as an SB3 model's ``predict`` returns."""
         n = len(self.v)
         error, speed = obs[3 * n : 4 * n], obs[n : 2 * n]
-        wanted = np.clip(self.gain * error / self.dt / self.v, -0.9, 0.9)
+        wanted = np.clip(error / self.dt / self.v - speed / 2, -self.speed_cap, self.speed_cap)
         return np.clip(wanted - speed, -1.0, 1.0).astype(np.float32), None
 
 

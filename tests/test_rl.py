@@ -264,6 +264,28 @@ def test_a_residual_policy_starts_as_the_pd_law_and_its_governor_caps_the_speed(
         EnvConfig(base="pd")
 
 
+def test_the_pd_law_stops_at_the_goal_in_a_few_steps_once_off_its_speed_cap():
+    """The law's gains are deadbeat for steps of held acceleration: from 2 cm of error at
+    rest it is inside DESIGN.md's box (1e-3 rad, 1e-2 rad/s) within four steps (the
+    proportional law it replaced, asking 0.5 e / dt, took eight), with no violation."""
+    from armtraj.arm import hera_arm
+    from armtraj.envs.baselines import EnvConfig, PDLaw
+
+    arm = hera_arm()
+    start = [0.3, 0.8]
+    problem = Problem(arm=arm, start=start, goal=[0.32, 0.78], circles=[], body=None)
+    env = EnvConfig(action_mode="acceleration").make()
+    law = PDLaw(np.asarray(arm.velocity_limit), env.unwrapped.dt)
+    obs, _ = env.reset(seed=0, options={"problem": problem})
+    outcomes = []
+    for _ in range(4):
+        obs, _, terminated, _, info = env.step(law.predict(obs)[0])
+        outcomes.append(info["outcome"])
+        if terminated:
+            break
+    assert outcomes[-1] == "success" and set(outcomes[:-1]) <= {"running"}, outcomes
+
+
 def test_the_tolerance_ladder_times_the_first_entry_into_each_box():
     from armtraj.envs.baselines import ladder_summary, ladder_times
 
