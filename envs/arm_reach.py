@@ -310,12 +310,10 @@ class ArmReachEnv(gym.Env):
         if self.problem is None:
             raise RuntimeError("ArmReachEnv.step: call reset() first")
         p, n, cfg = self.problem, self.n, self.reward_config
-        a = np.clip(np.asarray(action, float).reshape(n), -1.0, 1.0)
-        tau = self._torque(a)
+        tau, states = self._simulate(action)
         self._tau = tau
         goal = np.asarray(p.goal)
         phi0 = potential(self._x[:n], self._x[n:], goal)
-        states = np.asarray(self._stepper(p.arm)(self._x, tau, self.dt / self.substeps)).T
         self._x = states[-1].copy()
         self._steps += 1
         body = None if p.body is None else body_gaps(p.arm, states[:, :n], p.body).min(axis=-1)
@@ -337,6 +335,35 @@ class ArmReachEnv(gym.Env):
         obs = self._obs(None if body is None else float(body[-1]))
         return obs, float(reward), outcome != "running", False, self._info(outcome)
 
+    def preview(self, action: np.ndarray) -> np.ndarray:
+        """The states ``(substeps + 1, 2n)`` that `step` with ``action`` would pass through
+        from the current state, without taking the step (the same computation, so the same
+        numbers)."""
+        if self.problem is None:
+            raise RuntimeError("ArmReachEnv.preview: call reset() first")
+        return self._simulate(action)[1]
+
+    def exceeds_speed_limits(self, states: np.ndarray) -> bool:
+        """Whether any of ``states`` passes a joint's speed limit, or the tool's, by more
+        than the verifier's relative tolerance: the env's (and the verifier's) speed rule."""
+        p, n = self.problem, self.n
+        q, qd = states[:, :n], states[:, n:]
+        if np.any(np.abs(qd) > np.asarray(p.arm.velocity_limit) * (1 + SPEED_RTOL)):
+            return True
+        if p.tool_speed_limit is not None:
+            v = np.linalg.norm(tool_velocity_np(p.arm, q, qd), axis=-1)
+            return bool(np.max(v) > p.tool_speed_limit * (1 + SPEED_RTOL))
+        return False
+
+    def _simulate(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The torque ``action`` holds and the states at every substep of the step."""
+        a = np.clip(np.asarray(action, float).reshape(self.n), -1.0, 1.0)
+        tau = self._torque(a)
+        states = np.asarray(
+            self._stepper(self.problem.arm)(self._x, tau, self.dt / self.substeps)
+        ).T
+        return tau, states
+
     def _torque(self, a: np.ndarray) -> np.ndarray:
         """The torque held over the step: scaled action, or computed torque for an acceleration."""
         limit = np.asarray(self.problem.arm.torque_limit)
@@ -352,10 +379,8 @@ class ArmReachEnv(gym.Env):
     def _judge(self, states: np.ndarray, body: np.ndarray | None) -> str:
         """Outcome of the step from the states at its substeps and their body gaps."""
         p, n = self.problem, self.n
-        q, qd = states[:, :n], states[:, n:]
-        if not np.all(np.isfinite(states)):
-            return "speed"
-        if np.any(np.abs(qd) > np.asarray(p.arm.velocity_limit) * (1 + SPEED_RTOL)):
+        q = states[:, :n]
+        if not np.all(np.isfinite(states)) or self.exceeds_speed_limits(states):
             return "speed"
         if p.circles and circle_gaps(p.arm, q, p.circles_array).min() < 0:
             return "collision"
@@ -365,10 +390,6 @@ class ArmReachEnv(gym.Env):
             lo, hi = np.asarray(p.arm.joint_limits).T
             if np.any(q < lo) or np.any(q > hi):
                 return "joint_limit"
-        if p.tool_speed_limit is not None:
-            v = np.linalg.norm(tool_velocity_np(p.arm, q, qd), axis=-1)
-            if np.max(v) > p.tool_speed_limit * (1 + SPEED_RTOL):
-                return "speed"
         x = states[-1]
         if (
             np.max(np.abs(x[:n] - np.asarray(p.goal))) <= GOAL_Q_TOL

@@ -453,13 +453,20 @@ class ResidualOnPD(gym.Wrapper):
     """Residual RL: the agent's action corrects the PD law's instead of replacing it.
 
     The command sent to `ArmReach-v0` (acceleration mode) is
-    ``pd(obs) + residual_scale * gate * action``, then held inside a speed governor: the
+    ``pd(obs) + shrink * residual_scale * gate * action``, held inside a speed governor: the
     speed it asks for (``qd / v_limit + command``) stays within +-``speed_cap``. The gate
     ``min(1, max|goal - q| / gate_distance)`` fades the residual out over the last few
-    centiradians, so the final stop to DESIGN.md's 1e-3 rad is the PD law's. With a zero
+    centiradians, so the final stop to DESIGN.md's 1e-3 rad is the PD law's. ``shrink`` is a
+    one-step shield on the env's own simulation (`ArmReachEnv.preview`): 1 unless the step
+    would pass a speed limit somewhere inside it, then halved until it does not (at most
+    ``shield_halvings`` times, then 0). The governor alone cannot keep the limits: the torque
+    is held over the step, so when one joint brakes or speeds up hard the coupling carries
+    the other 1-3% past the speed it asked for (the PD law at a 99% cap fails 21 of 69
+    solvable tasks that way, docs/rl.md), and a violation ends the episode. With a zero
     action the wrapper is the PD law exactly (the governor never binds on it: the law asks
-    for at most 90% of the limit), which is where training starts (`_start_at_base`). The env
-    and its checks are unchanged: the agent still fails on any collision or speed violation.
+    for at most 90% of the limit; the shield only ever shrinks the residual), which is where
+    training starts (`_start_at_base`). The env and its checks are unchanged: the agent still
+    fails on any collision, and on a speed violation the law's own command would make.
     """
 
     def __init__(
@@ -468,24 +475,29 @@ class ResidualOnPD(gym.Wrapper):
         residual_scale: float = 0.5,
         gate_distance: float = 0.05,
         speed_cap: float = 0.99,
+        shield_halvings: int = 3,
     ):
         super().__init__(env)
-        self.residual_scale, self.gate_distance, self.speed_cap = (
-            residual_scale,
-            gate_distance,
-            speed_cap,
-        )
+        self.residual_scale, self.gate_distance = residual_scale, gate_distance
+        self.speed_cap, self.shield_halvings = speed_cap, shield_halvings
         self._obs: np.ndarray | None = None
 
     def command(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """The acceleration command for the agent's ``action`` in ``obs``."""
-        arm = self.env.unwrapped.problem.arm
-        n = arm.n
-        base, _ = PDLaw(np.asarray(arm.velocity_limit), self.env.unwrapped.dt).predict(obs)
+        """The acceleration command for the agent's ``action`` in ``obs`` (the env's state)."""
+        env = self.env.unwrapped
+        n = env.n
+        base, _ = PDLaw(np.asarray(env.problem.arm.velocity_limit), env.dt).predict(obs)
         gate = min(1.0, float(np.max(np.abs(obs[3 * n : 4 * n]))) / self.gate_distance)
-        cmd = base + self.residual_scale * gate * np.clip(np.asarray(action, float), -1, 1)
+        residual = self.residual_scale * gate * np.clip(np.asarray(action, float), -1, 1)
         speed = obs[n : 2 * n]
-        return np.clip(np.clip(cmd, -self.speed_cap - speed, self.speed_cap - speed), -1, 1)
+        shrink = 1.0
+        for _ in range(self.shield_halvings + 1):
+            cmd = np.clip(base + shrink * residual, -self.speed_cap - speed, self.speed_cap - speed)
+            cmd = np.clip(cmd, -1, 1).astype(np.float32)
+            if not np.any(residual) or not env.exceeds_speed_limits(env.preview(cmd)):
+                return cmd
+            shrink *= 0.5
+        return np.clip(base, -1, 1).astype(np.float32)
 
     def reset(self, **kwargs):
         """Reset the env and remember the observation the next command is computed from."""
@@ -497,9 +509,7 @@ class ResidualOnPD(gym.Wrapper):
         """Step the env with the PD law's command plus the gated residual."""
         if self._obs is None:
             raise RuntimeError("ResidualOnPD.step: call reset() first")
-        obs, reward, terminated, truncated, info = self.env.step(
-            self.command(self._obs, action).astype(np.float32)
-        )
+        obs, reward, terminated, truncated, info = self.env.step(self.command(self._obs, action))
         self._obs = obs
         return obs, reward, terminated, truncated, info
 

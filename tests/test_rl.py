@@ -286,6 +286,38 @@ def test_the_pd_law_stops_at_the_goal_in_a_few_steps_once_off_its_speed_cap():
     assert outcomes[-1] == "success" and set(outcomes[:-1]) <= {"running"}, outcomes
 
 
+def test_the_residual_shield_keeps_the_speed_limits_the_governor_alone_cannot():
+    """A residual that rides 99% of the speed limits: the PD law with that cap fails on a
+    speed violation (the coupling within a held-torque step carries a joint past the speed
+    it asked for), the shielded residual with the same cruise reaches the goal; `preview`
+    gives the states `step` then passes through, to the bit."""
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.envs.baselines import EnvConfig, PDLaw
+
+    problem = get_distribution("hera-reach").sample(7, 0)
+    plain = EnvConfig(action_mode="acceleration").make()
+    law = PDLaw(np.asarray(problem.arm.velocity_limit), plain.unwrapped.dt, speed_cap=0.99)
+    obs, _ = plain.reset(seed=0, options={"problem": problem})
+    for _ in range(200):
+        obs, _, terminated, truncated, info = plain.step(law.predict(obs)[0])
+        if terminated or truncated:
+            break
+    assert info["outcome"] == "speed"
+
+    shielded = EnvConfig(action_mode="acceleration", base="pd", residual_scale=0.1).make()
+    obs, _ = shielded.reset(seed=0, options={"problem": problem})
+    for _ in range(200):
+        toward_goal = np.sign(obs[6:8]).astype(np.float32)  # the residual's full +-1
+        command = shielded.command(obs, toward_goal)
+        preview = shielded.unwrapped.preview(command)
+        obs, _, terminated, truncated, info = shielded.step(toward_goal)
+        np.testing.assert_array_equal(preview[-1, :2], info["q"])
+        np.testing.assert_array_equal(preview[-1, 2:], info["qd"])
+        if terminated or truncated:
+            break
+    assert info["outcome"] == "success"
+
+
 def test_the_tolerance_ladder_times_the_first_entry_into_each_box():
     from armtraj.envs.baselines import ladder_summary, ladder_times
 
