@@ -222,6 +222,21 @@ def _callbacks(total: int, budget_s: float | None, start_steps: int):
     return Progress()
 
 
+def _eval_callback():
+    from stable_baselines3.common.callbacks import EvalCallback  # heavy: stable-baselines3
+
+    class EvalFromStart(EvalCallback):
+        """SB3's EvalCallback, plus an evaluation of the untrained policy: a fresh run's
+        learning curve starts at step 0 (for a residual run, the base law's own score)."""
+
+        def _init_callback(self) -> None:
+            super()._init_callback()
+            if self.model.num_timesteps == 0:
+                self._on_step()  # n_calls is 0 here: the evaluation branch runs
+
+    return EvalFromStart
+
+
 def _latest_checkpoint(run: Path) -> tuple[Path, Path | None, int] | None:
     found = []
     for path in (run / "checkpoints").glob("rl_model_*_steps.zip"):
@@ -250,7 +265,7 @@ def train(
     """Train ``algo`` for ``steps`` environment steps into run folder ``out``; returns a summary."""
     # heavy: torch and stable-baselines3 (the optional extra armtraj[rl])
     import torch
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.utils import set_random_seed
 
@@ -298,7 +313,7 @@ def train(
             _start_at_base(model)
     callbacks = CallbackList(
         [
-            EvalCallback(
+            _eval_callback()(
                 eval_env,
                 n_eval_episodes=train_cfg.eval_episodes,
                 eval_freq=max(train_cfg.eval_freq // train_cfg.n_envs, 1),
@@ -343,21 +358,32 @@ def train(
 
 
 def plot_learning_curve(run: str | Path) -> Path:
-    """``RUN/learning_curve.png``: success rate and mean return on the held-out evaluation
-    tasks against training steps, from ``RUN/evaluations.npz``."""
+    """``RUN/learning_curve.png``: success rate, mean return and the mean time to the goal of
+    the successful episodes on the held-out evaluation tasks against training steps, from
+    ``RUN/evaluations.npz``."""
     run = Path(run)
     data = np.load(run / "evaluations.npz")
     steps = data["timesteps"]
+    config = run / CONFIG_FILE
+    dt = yaml.safe_load(config.read_text())["env"]["dt"] if config.exists() else EnvConfig().dt
     plt = pyplot()
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    fig, (top, middle, bottom) = plt.subplots(3, 1, figsize=(6, 7), sharex=True)
     if "successes" in data and len(data["successes"]):
-        top.plot(steps, 100 * data["successes"].mean(axis=1), "o-", ms=3)
+        success = data["successes"].astype(bool)
+        top.plot(steps, 100 * success.mean(axis=1), "o-", ms=3)
+        # The time to the goal, over the successful episodes of each evaluation.
+        seconds = [
+            float(np.mean(lengths[ok])) * dt if ok.any() else np.nan
+            for lengths, ok in zip(data["ep_lengths"], success, strict=True)
+        ]
+        bottom.plot(steps, seconds, "o-", ms=3, color="#27ae60")
     top.set_ylabel("success on held-out tasks (%)")
-    top.grid(alpha=0.3)
-    bottom.plot(steps, data["results"].mean(axis=1), "o-", ms=3, color="#eb5757")
-    bottom.set_ylabel("mean return")
+    middle.plot(steps, data["results"].mean(axis=1), "o-", ms=3, color="#eb5757")
+    middle.set_ylabel("mean return")
+    bottom.set_ylabel("mean time to goal,\nsuccesses (s)")
     bottom.set_xlabel("environment steps")
-    bottom.grid(alpha=0.3)
+    for ax in (top, middle, bottom):
+        ax.grid(alpha=0.3)
     fig.suptitle(f"{run.name}: {data['results'].shape[1]} held-out tasks per evaluation")
     fig.tight_layout()
     path = run / "learning_curve.png"
