@@ -63,7 +63,8 @@ def test_sac_train_then_eval_writes_verifiable_trajectories(tmp_path):
     )
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout.strip().splitlines()[-1])
-    assert summary["steps_done"] == 200 and summary["eval_timesteps"] == [100, 200]
+    # The untrained policy is evaluated too, at step 0.
+    assert summary["steps_done"] == 200 and summary["eval_timesteps"] == [0, 100, 200]
 
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["algo"] == "sac" and cfg["seed"] == 3 and cfg["steps"] == 200
@@ -75,7 +76,7 @@ def test_sac_train_then_eval_writes_verifiable_trajectories(tmp_path):
             assert {"data", "policy.pth"} <= set(z.namelist())
     assert (run / "checkpoints" / "rl_model_replay_buffer_100_steps.pkl").exists()
     evals = np.load(run / "evaluations.npz")
-    assert evals["results"].shape == (2, 2)
+    assert evals["results"].shape == (3, 2)
     assert (run / "learning_curve.png").stat().st_size > 0
 
     out = tmp_path / "eval"
