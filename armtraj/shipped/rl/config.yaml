@@ -1,5 +1,5 @@
-algo: sac
-steps: 1000000
+algo: ppo
+steps: 3000000
 distribution: hera-reach
 distribution_spec:
   name: hera-reach
@@ -30,42 +30,42 @@ distribution_spec:
   circle_margin: 0.005
   tool_speed_limit: null
 seed: 1
-command: armtraj rl train --algo sac --steps 1000000 --out runs/residual-pd --seed
-  1 --config envs/rl-residual-pd.yaml --set train.max_minutes=70
+command: armtraj rl train --algo ppo --steps 3000000 --out /tmp/rl/run-ppoI --seed
+  1 --config ppoI.yaml --set train.max_minutes=40
 env:
   dt: 0.01
   substeps: 20
   max_circles: 3
   max_episode_steps: 200
   reward:
-    time_penalty: 0.3
+    time_penalty: 3.0
     distance_weight: 0.5
     shaping_weight: 1.0
     success_bonus: 10.0
     failure_penalty: 10.0
   action_mode: acceleration
   base: pd
-  residual_scale: 0.2
+  residual_scale: 0.1
 train:
-  n_envs: 1
-  eval_freq: 10000
+  n_envs: 8
+  eval_freq: 50000
   eval_episodes: 50
   eval_seed: 1000003
-  checkpoint_freq: 25000
-  max_minutes: 70
+  checkpoint_freq: 200000
+  max_minutes: 40
   torch_threads: 1
-sac:
+ppo:
   policy: MlpPolicy
   learning_rate: 0.0003
-  buffer_size: 300000
-  learning_starts: 1000
-  batch_size: 128
-  gamma: 0.98
-  tau: 0.005
-  train_freq: 1
-  gradient_steps: 1
-  ent_coef: auto
+  n_steps: 512
+  batch_size: 512
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
   policy_kwargs:
     net_arch:
     - 64
     - 64
+    log_std_init: -1.0
