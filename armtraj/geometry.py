@@ -263,13 +263,30 @@ def pose_clearance(arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | No
     return gaps
 
 
+def poses_clear(
+    arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | None, clearance: float
+) -> np.ndarray:
+    """Which poses of the batch q (..., n) clear every circle and the body by ``clearance``:
+    ``pose_clearance(...) >= clearance``, with the body's exact gaps computed only for the
+    poses that a cheap lower bound (a link's lower end minus the profile's maximum under it,
+    `Body.max_height_between`) does not already prove clear, and that clear the circles."""
+    q = np.asarray(q, float)
+    lead = q.shape[:-1]
+    q = q.reshape(-1, arm.n)
+    circles = np.asarray(circles, float).reshape(-1, 3)
+    clear = np.ones(len(q), bool)
+    if len(circles):
+        clear = circle_gaps(arm, q, circles).min(axis=(-1, -2)) >= clearance
+    if body is not None and clear.any():
+        clear[clear] = body_gaps_below(arm, q[clear], body, clearance).min(axis=-1) >= clearance
+    return clear.reshape(lead)
+
+
 def keeps_clearance(
     arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | None, clearance: float
 ) -> bool:
-    """Whether every pose of the batch clears every circle and the body by ``clearance``:
-    ``pose_clearance(...).min() >= clearance``, with the body's exact gaps computed only for
-    the poses that a cheap lower bound (a link's lower end minus the profile's maximum under
-    it, `Body.max_height_between`) does not already prove clear."""
+    """Whether every pose of the batch clears every circle and the body by ``clearance``
+    (`poses_clear` of them all, stopping at the circles where one does not)."""
     q = np.asarray(q, float).reshape(-1, arm.n)
     circles = np.asarray(circles, float).reshape(-1, 3)
     if len(circles) and circle_gaps(arm, q, circles).min() < clearance:

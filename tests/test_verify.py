@@ -363,7 +363,7 @@ def test_keeps_clearance_is_the_exact_minimum_gap_against_the_clearance():
     """The culled test (`keeps_clearance`) answers as the exact gaps do, on batches of poses
     from far above the body to touching it, with and without circles."""
     from armtraj.datagen.distributions import get_distribution
-    from armtraj.geometry import keeps_clearance, pose_clearance
+    from armtraj.geometry import keeps_clearance, pose_clearance, poses_clear
 
     rng = np.random.default_rng(4)
     for i in range(150):
@@ -372,10 +372,15 @@ def test_keeps_clearance_is_the_exact_minimum_gap_against_the_clearance():
         s = np.linspace(0.0, 1.0, 30)[:, None]
         end = np.asarray(problem.goal) + rng.normal(0.0, 0.6, 2)
         poses = (1 - s) * np.asarray(problem.start) + s * end
-        exact = float(pose_clearance(arm, poses, circles, body).min())
+        gaps = pose_clearance(arm, poses, circles, body)
+        exact = float(gaps.min())
         for clearance in (0.0, problem.clearance, 0.05, exact, exact + 1e-9):
             assert keeps_clearance(arm, poses, circles, body, clearance) == (exact >= clearance)
+            # pose by pose, in the batch's shape (the joint-space grid's free cells)
+            clear = poses_clear(arm, poses.reshape(5, 6, 2), circles, body, clearance)
+            np.testing.assert_array_equal(clear, (gaps >= clearance).reshape(5, 6))
         assert keeps_clearance(arm, poses, np.zeros((0, 3)), None, 1e9)
+        assert poses_clear(arm, poses, np.zeros((0, 3)), None, 1e9).all()
 
 
 def test_body_gaps_below_a_level_are_exact_there_and_bounds_above_it_elsewhere():

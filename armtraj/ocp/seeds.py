@@ -16,7 +16,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from armtraj.arm import tool_velocity_np
-from armtraj.geometry import circle_gaps, pose_clearance
+from armtraj.geometry import circle_gaps, keeps_clearance, poses_clear
 from armtraj.problem import Problem
 from armtraj.trajectory import Guess
 
@@ -92,9 +92,14 @@ class JointGrid:
         self.shape = mesh.shape[:-1]
         self.points = mesh.reshape(-1, n)
         self.problem = problem
-        gap = pose_clearance(problem.arm, self.points, problem.circles_array, problem.body)
         # A hair more than the clearance, so seeds keep off obstacles between grid points.
-        self.free = gap >= problem.clearance + 0.001
+        self.free = poses_clear(
+            problem.arm,
+            self.points,
+            problem.circles_array,
+            problem.body,
+            problem.clearance + 0.001,
+        )
         self._graph = self._build_graph(np.asarray(problem.arm.velocity_limit))
 
     def _build_graph(self, vmax: np.ndarray):
@@ -153,11 +158,8 @@ def seed_paths(problem: Problem, cfg: SeedConfig, limit: int) -> list[np.ndarray
     start, goal = np.asarray(problem.start), np.asarray(problem.goal)
     straight = np.stack([start, goal])
     line = start + np.linspace(0, 1, 60)[:, None] * (goal - start)
-    line_free = bool(
-        np.all(
-            pose_clearance(problem.arm, line, problem.circles_array, problem.body)
-            >= problem.clearance
-        )
+    line_free = keeps_clearance(
+        problem.arm, line, problem.circles_array, problem.body, problem.clearance
     )
     paths: list[np.ndarray] = [straight] if line_free else []
     if len(paths) >= limit:
