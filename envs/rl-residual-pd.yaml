@@ -1,7 +1,9 @@
 # Residual RL on the PD law (merged over rl.yaml: `armtraj rl train --algo ppo --config` this
 # file). The policy's action is a correction to `PDLaw`, gated off near the goal, held inside
 # a speed governor and a one-step speed shield (armtraj.envs.baselines.ResidualOnPD); training
-# starts at the PD law itself. The shipped policy's run (armtraj/shipped/rl/RL_CARD.md).
+# starts at the PD law itself. The shipped policy trained with it on obstacle-free tasks
+# (`--distribution envs/hera-free.yaml`): on hera-reach the collisions drown the speed signal
+# (armtraj/shipped/rl/RL_CARD.md, docs/rl.md).
 env:
   base: pd
   # The correction's range, in acceleration-action units: +0.1 held over a cruise takes the

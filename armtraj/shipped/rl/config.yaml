@@ -1,8 +1,8 @@
 algo: ppo
 steps: 3000000
-distribution: hera-reach
+distribution: /work/main/envs/hera-free.yaml
 distribution_spec:
-  name: hera-reach
+  name: hera-free
   arm: hera
   start:
   - 2.356
@@ -14,7 +14,7 @@ distribution_spec:
     - 1.5
   circle_count:
   - 0
-  - 3
+  - 0
   circle_rho:
   - 0.08
   - 0.3
@@ -30,8 +30,9 @@ distribution_spec:
   circle_margin: 0.005
   tool_speed_limit: null
 seed: 1
-command: armtraj rl train --algo ppo --steps 3000000 --out /tmp/rl/run-ppoI --seed
-  1 --config ppoI.yaml --set train.max_minutes=40
+command: armtraj rl train --algo ppo --steps 3000000 --out /tmp/rl/run-ppoFree --distribution
+  /work/main/envs/hera-free.yaml --seed 1 --config /work/main/envs/rl-residual-pd.yaml
+  --set train.max_minutes=30
 env:
   dt: 0.01
   substeps: 20
@@ -52,7 +53,7 @@ train:
   eval_episodes: 50
   eval_seed: 1000003
   checkpoint_freq: 200000
-  max_minutes: 40
+  max_minutes: 30
   torch_threads: 1
 ppo:
   policy: MlpPolicy
