@@ -212,6 +212,7 @@ class ArmReachEnv(gym.Env):
         self._x = np.zeros(2 * n)
         self._steps = 0
         self._tau = np.zeros(n)
+        self._simulated: tuple | None = None  # the last `_simulate`: its inputs and result
 
     # ----------------------------------------------------------------- dynamics
 
@@ -356,12 +357,17 @@ class ArmReachEnv(gym.Env):
         return False
 
     def _simulate(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The torque ``action`` holds and the states at every substep of the step."""
+        """The torque ``action`` holds and the states at every substep of the step. The last
+        result is kept, so a `step` after a `preview` of its action simulates nothing again."""
         a = np.clip(np.asarray(action, float).reshape(self.n), -1.0, 1.0)
+        key = (self.problem.arm, self._x.tobytes(), a.tobytes())
+        if self._simulated is not None and self._simulated[0] == key:
+            return self._simulated[1]
         tau = self._torque(a)
         states = np.asarray(
             self._stepper(self.problem.arm)(self._x, tau, self.dt / self.substeps)
         ).T
+        self._simulated = (key, (tau, states))
         return tau, states
 
     def _torque(self, a: np.ndarray) -> np.ndarray:

@@ -523,7 +523,7 @@ class ResidualOnPD(gym.Wrapper):
             if not np.any(residual) or not env.exceeds_speed_limits(env.preview(cmd)):
                 return cmd
             shrink *= 0.5
-        return np.clip(base, -1, 1).astype(np.float32)
+        return base  # the law's own command: the residual shrunk to 0
 
     def reset(self, **kwargs):
         """Reset the env and remember the observation the next command is computed from."""
