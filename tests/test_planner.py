@@ -367,12 +367,15 @@ def test_a_candidate_that_cuts_the_body_margin_is_cleared_off_the_body():
     knots = np.concatenate([[0.0] * 3, np.linspace(0.0, 1.0, 14), [1.0] * 3])
     path = Hypothesis("network:0", BSpline(knots, np.array(ctrl), 3))
     body_gap = lambda traj: body_gaps(problem.arm, traj.q, problem.body).min()  # noqa: E731
-    strict = Planner(None, PlannerConfig(fallback=False, margin_rounds=0, straight=False))
+    # this path itself, not an optimised one (`PathOptimiser` keeps the margin by its own
+    # penalty)
+    only = {"fallback": False, "straight": False, "optimise_paths": 0}
+    strict = Planner(None, PlannerConfig(margin_rounds=0, **only))
     first = strict._best_candidate(problem, [path], "project", {})
     assert not first.passed and first.report.reason == "clearance"
     assert circle_gaps(problem.arm, first.trajectory.q, problem.circles_array).min() > 0.005
     assert body_gap(first.trajectory) < problem.clearance - MARGIN_SLACK
-    planner = Planner(None, PlannerConfig(fallback=False, straight=False))
+    planner = Planner(None, PlannerConfig(**only))
     kept = planner._best_candidate(problem, [path], "project", {})
     assert kept.passed and kept.source == "network:0"
     assert verify(problem, kept.trajectory).feasible
@@ -403,7 +406,8 @@ def test_a_projection_over_the_limits_slows_the_path_down_only_there(goal, bend,
     path = BSpline(_clamped_knots(m), line + np.sin(np.pi * w) * bend, 3)
     found = {}
     for rounds in (0, 3):
-        planner = Planner(None, PlannerConfig(fallback=False, local_rounds=rounds))
+        config = PlannerConfig(fallback=False, local_rounds=rounds, optimise_paths=0)
+        planner = Planner(None, config)  # the rounds on this path, not an optimised one
         found[rounds] = planner._best_candidate(
             problem, [Hypothesis("network:0", path)], "project", {}
         )
@@ -431,12 +435,13 @@ def test_a_hypothesis_through_a_circle_gives_way_to_the_grids_path():
     )
     tool = joint_positions_np(free.arm, np.array([1.478, 0.0]))[-1]  # halfway along the line
     problem = replace(free, circles=((float(tool[0]), float(tool[1]), 0.03),))
-    planner = Planner(None, PlannerConfig(fallback=False, straight=False))
+    only = {"fallback": False, "straight": False, "optimise_paths": 0}  # these paths alone
+    planner = Planner(None, PlannerConfig(**only))
     line = Hypothesis("network:0", line_path(problem.start, problem.goal, planner.config.path))
     assert planner._cuts_a_circle(problem, planner._cleared(problem, line.path))
     found = planner._best_candidate(problem, [line], "project", {})
     assert found.passed and found.source == "grid"
     assert verify(problem, found.trajectory).feasible
-    kept = Planner(None, PlannerConfig(fallback=False, straight=False, replace_uncleared=False))
+    kept = Planner(None, PlannerConfig(replace_uncleared=False, **only))
     failed = kept._best_candidate(problem, [line], "project", {})
     assert not failed.passed and "circle" in failed.report.reason

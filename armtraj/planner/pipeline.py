@@ -65,6 +65,7 @@ from armtraj.planner.path import (
     line_path,
     obstacle_gaps,
 )
+from armtraj.planner.pathopt import PathOptConfig, PathOptimiser
 from armtraj.planner.projection import Projector, stretched
 from armtraj.planner.result import PlanRecord, Rejected
 from armtraj.planner.retime import RetimeConfig, Retimer, Timing
@@ -122,6 +123,12 @@ class PlannerConfig:
     #: no such way exists) is not projected; where it promised to be faster than every clear
     #: one (`PROMISING`), the shortest path of the rescue's grid is planned in its place
     replace_uncleared: bool = True
+    #: project mode: the fastest retimed hypotheses whose paths are optimised for their own
+    #: timing (`PathOptimiser`), each then one more hypothesis: the network's paths are close
+    #: to an optimum's, not at it, and what the projection loses is mostly the path's shape
+    #: (refine mode leaves them to IPOPT: measured, they made it no closer and slower)
+    optimise_paths: int = 2
+    pathopt: PathOptConfig = PathOptConfig()  #: the path optimiser's objective and budget
     #: hypotheses projected and checked at most, in order of their retimed t_f
     projections: int = 3
     #: refine mode: local optima (modes) refined at most, the winner's and the next
@@ -152,6 +159,8 @@ class PlannerConfig:
             raise ValueError("PlannerConfig.time_budget_s: must be positive (or None)")
         if (self.heads is not None and self.heads < 1) or self.grid_paths < 0:
             raise ValueError("PlannerConfig: heads must be positive (or None), grid_paths >= 0")
+        if self.optimise_paths < 0:
+            raise ValueError("PlannerConfig.optimise_paths: must be >= 0")
         if self.projections < 1 or self.refine_modes < 1:
             raise ValueError("PlannerConfig: projections and refine_modes must be at least 1")
         if self.margin_rounds < 0 or self.margin_samples < 2:
@@ -187,6 +196,7 @@ class Planner:
         self._checkers: dict[Any, FastChecker] = {}
         self._projectors: dict[Any, Projector] = {}
         self._retimers: dict[Any, Retimer] = {}
+        self._path_optimisers: dict[Any, PathOptimiser] = {}
 
     # -- building blocks, cached per structure ---------------------------------------------
     def _ocp(self, structure: Structure) -> MinTimeOCP:
@@ -207,6 +217,20 @@ class Planner:
         if key not in self._retimers:
             self._retimers[key] = Retimer(problem.arm, self.config.retime)
         return self._retimers[key]
+
+    def _path_optimiser(self, problem: Problem) -> PathOptimiser:
+        arm = replace(problem.arm, joint_limits=None)  # the limits are the call's
+        key = (arm, len(problem.circles), problem.body)
+        if key not in self._path_optimisers:
+            self._path_optimisers[key] = PathOptimiser(
+                arm,
+                len(problem.circles),
+                problem.body,
+                self.config.path.coefficients,
+                self.config.pathopt,
+                self.config.retime,
+            )
+        return self._path_optimisers[key]
 
     def _projector(self, problem: Problem) -> Projector:
         # The collocation equations depend on the arm alone: one projector serves every
@@ -457,6 +481,8 @@ class Planner:
         # of the final t_f. A path with no timing within the limits goes last, unretimed.
         timed.sort(key=lambda item: math.inf if item[0] is None else item[0].t_f)
         stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
+        if mode == "project":  # refine's IPOPT moves the path itself, and further
+            timed = self._with_optimised_paths(problem, timed, stages)
         first: tuple[Guess, _Candidate] | None = None
         best: tuple[Guess, _Candidate] | None = None
         winner = 0  # best's place in ``timed``
@@ -489,6 +515,30 @@ class Planner:
         return self._refined_other_modes(
             problem, timed, done, winner, refined, len(hypotheses), stages
         )
+
+    def _with_optimised_paths(
+        self, problem: Problem, timed: list[tuple], stages: dict[str, float]
+    ) -> list[tuple]:
+        """``timed`` (timing, path, hypothesis items in order of retimed t_f) with the
+        fastest ``optimise_paths`` paths optimised, cleared and retimed as hypotheses of their
+        own (source ``"<source>+optimised"``) where that made them faster; in order again."""
+        if self.config.optimise_paths == 0:
+            return timed
+        t0 = time.perf_counter()
+        optimiser, retimer = self._path_optimiser(problem), self._retimer(problem)
+        better = []
+        for timing, path, hyp in timed[: self.config.optimise_paths]:
+            if timing is None:
+                break  # the rest have no timing either
+            optimised = self._cleared(problem, optimiser.optimise(problem, path))
+            if optimised is path or self._cuts_a_circle(problem, optimised):
+                continue
+            faster = retimer.timing(problem, optimised)
+            if faster is not None and faster.t_f < timing.t_f:
+                hypothesis = Hypothesis(f"{hyp.source}+optimised", optimised, hyp.guess)
+                better.append((faster, optimised, hypothesis))
+        stages["optimise_s"] = time.perf_counter() - t0
+        return sorted(timed + better, key=lambda item: math.inf if item[0] is None else item[0].t_f)
 
     def _projected(
         self,
