@@ -30,8 +30,15 @@ def main() -> None:
     ap.add_argument("--modes", default="project,refine")
     ap.add_argument("--warmup", type=int, default=12, help="tasks planned first, untimed")
     ap.add_argument("--json", help="also write the results here")
+    ap.add_argument(
+        "--optimise-paths",
+        type=int,
+        default=PlannerConfig.optimise_paths,
+        help="PlannerConfig.optimise_paths (0: project mode without the path optimiser)",
+    )
     args = ap.parse_args()
-    planner = load_planner(None, PlannerConfig(fallback=False))
+    config = PlannerConfig(fallback=False, optimise_paths=args.optimise_paths)
+    planner = load_planner(None, config)
     tasks = get_distribution("hera-reach").samples(args.seed, args.n)
     modes = args.modes.split(",")
     for p in tasks[: args.warmup]:  # build every structure's kernels and solvers

@@ -128,13 +128,19 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="run folder (default: the shipped model)")
     ap.add_argument("--repeats", type=int, default=3, help="of the loop-against-batch timing")
     ap.add_argument("--json", help="also write the results here")
+    ap.add_argument(
+        "--optimise-paths",
+        type=int,
+        default=PlannerConfig.optimise_paths,
+        help="PlannerConfig.optimise_paths (0: project mode without the path optimiser)",
+    )
     args = ap.parse_args()
 
     name = "hera-reach"
     tasks = get_distribution(name).samples(args.seed, args.n)
     ids = [f"{name}-s{args.seed}-{i:05d}" for i in range(args.n)]
-    planner = Planner(args.model)
-    bare = Planner(args.model, PlannerConfig(fallback=False))
+    planner = Planner(args.model, PlannerConfig(optimise_paths=args.optimise_paths))
+    bare = Planner(args.model, PlannerConfig(fallback=False, optimise_paths=args.optimise_paths))
     one_per_structure = {Structure.of(p): p for p in tasks}
     for p in one_per_structure.values():  # warm-up: every solver is built before any timing
         planner.plan(p, "refine")

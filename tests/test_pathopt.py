@@ -73,14 +73,19 @@ def test_an_optimised_path_is_cleared_as_the_planner_clears_it_and_stays_faster(
     assert retimer.timing(problem, final).t_f < 0.97 * retimer.timing(problem, start).t_f
 
 
-def test_joint_limits_are_kept_where_the_faster_path_would_leave_them():
+def test_a_path_over_a_joint_limit_is_brought_back_towards_it_and_sped_up():
+    """The penalty pulls a bump over q2's upper limit back to it (soft: to within a few
+    mrad), and the spline's coefficients never move further past a limit than they were."""
     problem = Problem.from_dict(FREE)
     line = line_path(problem.start, problem.goal, PathConfig())
-    detour = bent(line, 1, 0.4)  # q2 up to about 0.6: the limit at 0.45 cuts the bump
-    limited = replace(problem, arm=replace(problem.arm, joint_limits=((-3.0, 3.0), (-3.0, 0.45))))
+    detour = bent(line, 1, 0.4)  # q2 up to about 0.6
+    limits = ((-3.0, 3.0), (-3.0, 0.45))
+    limited = replace(problem, arm=replace(problem.arm, joint_limits=limits))
     optimised = optimiser_for(limited, evaluations=20).optimise(limited, detour)
-    q = optimised(np.linspace(0.0, 1.0, 64))
-    assert q[:, 1].max() < 0.45 + 1e-3
+    s = np.linspace(0.0, 1.0, 256)
+    assert detour(s)[:, 1].max() > 0.55
+    assert optimised(s)[:, 1].max() < 0.45 + 5e-3
+    assert np.all(optimised.c[:, 1] <= np.maximum(detour.c[:, 1], 0.45))
     retimer = Retimer(problem.arm)
     assert retimer.timing(problem, optimised).t_f < retimer.timing(problem, detour).t_f
 

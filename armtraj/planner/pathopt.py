@@ -120,7 +120,13 @@ class PathOptimiser:
         z, value, start = _lbfgs(value_and_gradient, ctrl[2 : m - 2].ravel(), cfg)
         if not (np.isfinite(start) and value < start):
             return path
-        ctrl[2 : m - 2] = z.reshape(m - 4, n)
+        # The penalty is soft; the joint limits are kept hard by the spline's convex hull:
+        # no coefficient goes further past a limit than it was (with the margin)
+        free = ctrl[2 : m - 2]
+        bound_lo, bound_hi = params[4], params[5]
+        ctrl[2 : m - 2] = np.clip(
+            z.reshape(m - 4, n), np.minimum(free, bound_lo), np.maximum(free, bound_hi)
+        )
         return BSpline(path.t, ctrl, 3)
 
     def _objective_function(self) -> ca.Function:

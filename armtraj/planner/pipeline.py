@@ -123,10 +123,10 @@ class PlannerConfig:
     #: no such way exists) is not projected; where it promised to be faster than every clear
     #: one (`PROMISING`), the shortest path of the rescue's grid is planned in its place
     replace_uncleared: bool = True
-    #: project mode: the fastest retimed hypotheses whose paths are optimised for their own
-    #: timing (`PathOptimiser`), each then one more hypothesis: the network's paths are close
-    #: to an optimum's, not at it, and what the projection loses is mostly the path's shape
-    #: (refine mode leaves them to IPOPT: measured, they made it no closer and slower)
+    #: project mode: the modes (ways round the circles) whose fastest retimed path is
+    #: optimised for its own timing (`PathOptimiser`), each then one more hypothesis: the
+    #: network's paths are close to an optimum's, not at it, and what the projection loses is
+    #: mostly the path's shape (refine mode leaves it to IPOPT: measured, no closer, slower)
     optimise_paths: int = 2
     pathopt: PathOptConfig = PathOptConfig()  #: the path optimiser's objective and budget
     #: hypotheses projected and checked at most, in order of their retimed t_f
@@ -520,16 +520,23 @@ class Planner:
         self, problem: Problem, timed: list[tuple], stages: dict[str, float]
     ) -> list[tuple]:
         """``timed`` (timing, path, hypothesis items in order of retimed t_f) with the
-        fastest ``optimise_paths`` paths optimised, cleared and retimed as hypotheses of their
-        own (source ``"<source>+optimised"``) where that made them faster; in order again."""
+        fastest paths of ``optimise_paths`` modes (`same_mode`, among the first
+        ``projections``) optimised, cleared and retimed as hypotheses of their own (source
+        ``"<source>+optimised"``) where that made them faster; in order again. A second path
+        of a mode already optimised is left alone: it would end near the first (measured on
+        the benchmark: the same gap p95 and max, 15-25% less time than the two fastest)."""
         if self.config.optimise_paths == 0:
             return timed
         t0 = time.perf_counter()
         optimiser, retimer = self._path_optimiser(problem), self._retimer(problem)
-        better = []
-        for timing, path, hyp in timed[: self.config.optimise_paths]:
-            if timing is None:
-                break  # the rest have no timing either
+        better, modes = [], []
+        for timing, path, hyp in timed[: self.config.projections]:
+            if timing is None or len(modes) >= self.config.optimise_paths:
+                break  # (without a timing: the rest have none either)
+            mode = self._mode(problem, path)
+            if any(same_mode(*mode, *other) for other in modes):
+                continue  # another path of a mode optimised already: it would end near it
+            modes.append(mode)
             optimised = self._cleared(problem, optimiser.optimise(problem, path))
             if optimised is path or self._cuts_a_circle(problem, optimised):
                 continue
@@ -539,6 +546,11 @@ class Planner:
                 better.append((faster, optimised, hypothesis))
         stages["optimise_s"] = time.perf_counter() - t0
         return sorted(timed + better, key=lambda item: math.inf if item[0] is None else item[0].t_f)
+
+    def _mode(self, problem: Problem, path: BSpline) -> tuple[np.ndarray, tuple[int, ...]]:
+        """A path's samples and homotopy signature, for `same_mode`."""
+        q = path(np.linspace(0.0, 1.0, self.config.path.clear_samples))
+        return q, signature(problem.arm, q, problem.circles_array)
 
     def _projected(
         self,
@@ -577,14 +589,7 @@ class Planner:
         `REFINE_WORTH` of the projected ``winner`` (its place in ``timed``); a mode is told
         by `same_mode` on the cleared paths, before anything is projected."""
         cfg = self.config
-        arm, circles = problem.arm, problem.circles_array
-        samples = np.linspace(0.0, 1.0, cfg.path.clear_samples)
-
-        def mode(path: BSpline):
-            q = path(samples)
-            return q, signature(arm, q, circles)
-
-        modes = [mode(timed[winner][1])]
+        modes = [self._mode(problem, timed[winner][1])]
         fastest = done[winner][1].trajectory.t_f
         best, tried, iterations = refined, refined.tried, refined.iterations
         for place, item in enumerate(timed[: cfg.projections]):
@@ -592,10 +597,10 @@ class Planner:
                 break
             if item[0] is None or item[0].t_f > REFINE_WORTH * fastest:
                 break  # in order of t_f: the rest are slower still
-            q, sig = mode(item[1])
-            if any(same_mode(q, sig, m_q, m_sig) for m_q, m_sig in modes):
+            mode = self._mode(problem, item[1])
+            if any(same_mode(*mode, *other) for other in modes):
                 continue
-            modes.append((q, sig))
+            modes.append(mode)
             projected, found = done.get(place) or self._projected(problem, item, hypotheses, stages)
             tried += place not in done
             if not found.passed:
