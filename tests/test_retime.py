@@ -218,3 +218,31 @@ def test_clearing_the_optimal_path_keeps_its_time():
     assert after >= problem.clearance - 1e-5
     retimed = Retimer(problem.arm).retime(problem, cleared, exact.n_intervals)
     assert retimed is not None and retimed.t_f <= 1.03 * exact.t_f
+
+
+@pytest.mark.parametrize("links", [2, 3])
+def test_the_clearings_compiled_circle_gaps_are_numpys(links):
+    """The clearing's compiled kernel gives `geometry.circle_gaps_with_gradient`'s gaps and
+    gradients (to rounding), for any link count, in its (S, n links, C, n joints) layout."""
+    from armtraj.arm import hera_arm
+    from armtraj.planner.path import _circle_kernel
+
+    arm = hera_arm()
+    if links == 3:
+        arm = Arm(
+            lengths=(0.13, 0.132, 0.1),
+            com=(0.0, 0.064, 0.05),
+            inertia=(0.0013, 0.0013, 0.001),
+            mass=(0.17, 0.29, 0.2),
+            torque_limit=(10.0, 10.0, 5.0),
+            velocity_limit=(4.0, 3.0, 3.0),
+        )
+    circles = np.array([[0.1, 0.15, 0.02], [-0.12, 0.1, 0.03], [0.0, 0.25, 0.01]])
+    q = np.random.default_rng(links).uniform(-3.0, 3.0, (64, links))
+    gaps, grad = _circle_kernel(arm, len(circles), len(q))(q.T, circles.T)
+    S, n, C = len(q), links, len(circles)
+    gaps = gaps.T.reshape(S, n, C)
+    grad = grad.T.reshape(S, n, n, C).transpose(0, 2, 3, 1)
+    expected_gaps, expected_grad = circle_gaps_with_gradient(arm, q, circles)
+    np.testing.assert_allclose(gaps, expected_gaps, atol=1e-14)
+    np.testing.assert_allclose(grad, expected_grad, atol=1e-12)

@@ -12,16 +12,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 from scipy.interpolate import BSpline
 
 from armtraj.arm import Arm
+from armtraj.codegen import BufferedFunction, compiled
 from armtraj.geometry import (
     Body,
     body_gaps,
     body_gaps_below,
     circle_gaps,
-    circle_gaps_with_gradient,
 )
 from armtraj.trajectory import Guess
 
@@ -136,12 +137,32 @@ def clear_path(
     # the body's gaps exactly only where they may be short of the clearance: elsewhere a
     # bound above it says all the clearing needs (its exact root search is the costly part)
     below = clearance[:, -1] if body is not None else None
-    if np.all(obstacle_gaps(arm, basis @ ctrl, circles, body, below) >= low):
+    # the circles' gaps and their gradients at every sample in one compiled call (numpy's
+    # small-array calls were a third of a `project` plan)
+    kernel = _circle_kernel(arm, len(circles), len(basis)) if len(circles) else None
+
+    def gaps_and_gradient(q: np.ndarray):
+        if kernel is None:
+            return np.zeros(q.shape + (0,)), np.zeros(q.shape + (0, q.shape[1]))
+        gaps, grad = kernel(q.T, circles.T)
+        S, n, C = len(q), arm.n, len(circles)
+        grad = grad.T.reshape(S, n, n, C).transpose(0, 2, 3, 1)  # (S, n links, C, n joints)
+        return gaps.T.reshape(S, n, C), grad
+
+    def gaps_of(q: np.ndarray) -> np.ndarray:
+        gaps, grad = gaps_and_gradient(q)
+        if body is not None:
+            body_gap = body_gaps_below(arm, q, body, below)
+            gaps = np.concatenate([gaps, body_gap[..., None]], axis=-1)
+        return gaps, grad
+
+    if np.all(gaps_of(basis @ ctrl)[0] >= low):
         return path  # most paths: clear already, no gradient needed
     inverse = _bending_inverse(m, ctrl.shape[1], config.clear_stiffness)
     for _ in range(config.clear_iterations):
         q = basis @ ctrl
-        need = clearance - obstacle_gaps(arm, q, circles, body, below)  # (S, n, C [+ 1])
+        gaps, circle_grad = gaps_of(q)
+        need = clearance - gaps  # (S, n, C [+ 1])
         if not np.any(need > config.clear_tolerance):
             break
         deepest = need > 0
@@ -149,7 +170,9 @@ def clear_path(
         deepest[:-1] &= need[:-1] >= need[1:]
         hit = np.argwhere(deepest)
         rows, at = np.unique(hit[:, 0], return_inverse=True)
-        grad = _obstacle_gradient(arm, q[rows], circles, body)  # only where constrained
+        grad = circle_grad[rows]  # only where constrained
+        if body is not None:
+            grad = np.concatenate([grad, _body_gradient(arm, q[rows], body)], axis=2)
         # d gap / d ctrl[f, j] = B0[i, f] * d gap / d q_j
         G = (B0[hit[:, 0], :, None] * grad[at, hit[:, 1], hit[:, 2], None, :]).reshape(len(hit), -1)
         GW = G @ inverse
@@ -179,27 +202,47 @@ def obstacle_gaps(
     return np.concatenate([gaps, body_gap[..., None]], axis=-1)
 
 
-def _obstacle_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray, body) -> np.ndarray:
-    """The gradient of `obstacle_gaps` with respect to q, (S, n, C [+ 1], n): the circles'
-    exact, the body's by central differences (its gap is piecewise: a profile over x)."""
-    if len(circles):
-        grad = circle_gaps_with_gradient(arm, q, circles)[1]
-    else:
-        grad = np.zeros(q.shape + (0, q.shape[1]))
-    if body is None:
-        return grad
+def _body_gradient(arm: Arm, q: np.ndarray, body: Body) -> np.ndarray:
+    """The gradient of every link's gap to the body with respect to q, (S, n, 1, n), by
+    central differences (the gap is piecewise: a profile over x)."""
     step = 1e-6
     shifts = step * np.eye(q.shape[1])
     with np.errstate(invalid="ignore"):  # inf - inf where a link has no point over the profile
-        body_grad = np.stack(
+        grad = np.stack(
             [
                 (body_gaps(arm, q + e, body) - body_gaps(arm, q - e, body)) / (2 * step)
                 for e in shifts
             ],
             axis=-1,
         )  # (S, n, n)
-    body_grad = np.nan_to_num(body_grad, nan=0.0, posinf=0.0, neginf=0.0)
-    return np.concatenate([grad, body_grad[:, :, None, :]], axis=2)
+    return np.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)[:, :, None, :]
+
+
+@lru_cache(maxsize=64)
+def _circle_kernel(arm: Arm, circles: int, samples: int) -> BufferedFunction:
+    """``(q (n x S), circles (3 x C)) -> (gaps (n C x S), d gaps / d q (n n C x S))``: each
+    link's distance to each circle minus its radius (`geometry.circle_gaps`, link-major) and
+    its gradient, at S poses, compiled."""
+    n = arm.n
+    q, centres = ca.SX.sym("q", n), ca.SX.sym("circles", 3, circles)
+    joints = arm.model.joint_positions(q)
+    gaps = []
+    for i in range(n):
+        a, b = joints[:, i], joints[:, i + 1]
+        link = b - a
+        for k in range(circles):
+            c = centres[:2, k]
+            along = ca.fmin(
+                ca.fmax(ca.dot(c - a, link) / ca.fmax(ca.dot(link, link), 1e-300), 0), 1
+            )
+            offset = a + along * link - c
+            gaps.append(ca.sqrt(ca.fmax(ca.dot(offset, offset), 1e-24)) - centres[2, k])
+    gap = ca.vertcat(*gaps)
+    jacobian = ca.densify(ca.vec(ca.jacobian(gap, q)))
+    one = ca.Function("circle_gaps", [q, centres], [ca.densify(gap), jacobian])
+    Q, C = ca.MX.sym("q", n, samples), ca.MX.sym("circles", 3, circles)
+    outputs = one.map(samples)(Q, ca.repmat(C, 1, samples))
+    return BufferedFunction(compiled(ca.Function(f"circle_gaps_{samples}", [Q, C], outputs)))
 
 
 @lru_cache(maxsize=16)
