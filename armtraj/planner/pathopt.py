@@ -101,14 +101,15 @@ class PathOptimiser:
             lo, hi = np.asarray(problem.arm.joint_limits, float).T
         else:
             lo, hi = np.full(n, -UNBOUNDED), np.full(n, UNBOUNDED)
+        q_lo, q_hi = lo + cfg.margin, hi - cfg.margin
         tool = problem.tool_speed_limit
         params = (
             ctrl[0],
             ctrl[-1],
             np.asarray(problem.circles_array, float).reshape(-1, 3).T,
             problem.clearance + cfg.margin,
-            lo + cfg.margin,
-            hi - cfg.margin,
+            q_lo,
+            q_hi,
             UNBOUNDED if tool is None else tool * (1 - self.retime.speed_margin),
         )
         objective = self._objective
@@ -123,9 +124,8 @@ class PathOptimiser:
         # The penalty is soft; the joint limits are kept hard by the spline's convex hull:
         # no coefficient goes further past a limit than it was (with the margin)
         free = ctrl[2 : m - 2]
-        bound_lo, bound_hi = params[4], params[5]
         ctrl[2 : m - 2] = np.clip(
-            z.reshape(m - 4, n), np.minimum(free, bound_lo), np.maximum(free, bound_hi)
+            z.reshape(m - 4, n), np.minimum(free, q_lo), np.maximum(free, q_hi)
         )
         return BSpline(path.t, ctrl, 3)
 
