@@ -109,7 +109,7 @@ class _Deadline(ca.Callback):
         return [1.0 if late else 0.0]
 
 
-def _soft_body_height(body: Body, x):
+def soft_body_height(body: Body, x):
     """The body's height, continued by a steep drop outside its x range so it never binds there."""
     lo, hi = body.x_range
     xc = ca.fmin(ca.fmax(x, lo), hi)
@@ -210,7 +210,7 @@ class MinTimeOCP:
                     a = a + (b - a) * (MOUNT_RADIUS / arm.lengths[0])
                 for s in np.linspace(0.0, 1.0, self.config.body_points):
                     pt = a + s * (b - a)
-                    rows.append(pt[1] - _soft_body_height(structure.body, pt[0]))
+                    rows.append(pt[1] - soft_body_height(structure.body, pt[0]))
             # Called at each node, not inlined: its C (and its derivatives') once instead of
             # K + 1 times, 32 -> 20 MB for the NLP, small enough to compile (`NlpBuild`);
             # the same iterates, 1.5x slower in the VM, 2-3x faster compiled.

@@ -141,16 +141,15 @@ def clear_path(
     # small-array calls were a third of a `project` plan)
     kernel = _circle_kernel(arm, len(circles), len(basis)) if len(circles) else None
 
-    def gaps_and_gradient(q: np.ndarray):
-        if kernel is None:
-            return np.zeros(q.shape + (0,)), np.zeros(q.shape + (0, q.shape[1]))
-        gaps, grad = kernel(q.T, circles.T)
+    def gaps_of(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every link's gap to every obstacle (S, n, C [+ 1]) and the circles' gradients
+        (S, n links, C, n joints)."""
         S, n, C = len(q), arm.n, len(circles)
-        grad = grad.T.reshape(S, n, n, C).transpose(0, 2, 3, 1)  # (S, n links, C, n joints)
-        return gaps.T.reshape(S, n, C), grad
-
-    def gaps_of(q: np.ndarray) -> np.ndarray:
-        gaps, grad = gaps_and_gradient(q)
+        gaps, grad = np.zeros((S, n, 0)), np.zeros((S, n, 0, n))
+        if kernel is not None:
+            gaps, grad = kernel(q.T, circles.T)
+            gaps = gaps.T.reshape(S, n, C)
+            grad = grad.T.reshape(S, n, n, C).transpose(0, 2, 3, 1)
         if body is not None:
             body_gap = body_gaps_below(arm, q, body, below)
             gaps = np.concatenate([gaps, body_gap[..., None]], axis=-1)
@@ -218,6 +217,21 @@ def _body_gradient(arm: Arm, q: np.ndarray, body: Body) -> np.ndarray:
     return np.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)[:, :, None, :]
 
 
+def link_circle_gaps(joints: ca.SX, centres: ca.SX) -> list[ca.SX]:
+    """Symbolic `geometry.circle_gaps` of one pose: each link's distance to each circle minus
+    its radius, link-major, from the joint positions (2 x n + 1) and the circles (3 x C)."""
+    gaps = []
+    for i in range(joints.shape[1] - 1):
+        a, b = joints[:, i], joints[:, i + 1]
+        link = b - a
+        for k in range(centres.shape[1]):
+            c = centres[:2, k]
+            along = ca.dot(c - a, link) / ca.fmax(ca.dot(link, link), 1e-300)
+            offset = a + ca.fmin(ca.fmax(along, 0), 1) * link - c
+            gaps.append(ca.sqrt(ca.fmax(ca.dot(offset, offset), 1e-24)) - centres[2, k])
+    return gaps
+
+
 @lru_cache(maxsize=64)
 def _circle_kernel(arm: Arm, circles: int, samples: int) -> BufferedFunction:
     """``(q (n x S), circles (3 x C)) -> (gaps (n C x S), d gaps / d q (n n C x S))``: each
@@ -225,19 +239,7 @@ def _circle_kernel(arm: Arm, circles: int, samples: int) -> BufferedFunction:
     its gradient, at S poses, compiled."""
     n = arm.n
     q, centres = ca.SX.sym("q", n), ca.SX.sym("circles", 3, circles)
-    joints = arm.model.joint_positions(q)
-    gaps = []
-    for i in range(n):
-        a, b = joints[:, i], joints[:, i + 1]
-        link = b - a
-        for k in range(circles):
-            c = centres[:2, k]
-            along = ca.fmin(
-                ca.fmax(ca.dot(c - a, link) / ca.fmax(ca.dot(link, link), 1e-300), 0), 1
-            )
-            offset = a + along * link - c
-            gaps.append(ca.sqrt(ca.fmax(ca.dot(offset, offset), 1e-24)) - centres[2, k])
-    gap = ca.vertcat(*gaps)
+    gap = ca.vertcat(*link_circle_gaps(arm.model.joint_positions(q), centres))
     jacobian = ca.densify(ca.vec(ca.jacobian(gap, q)))
     one = ca.Function("circle_gaps", [q, centres], [ca.densify(gap), jacobian])
     Q, C = ca.MX.sym("q", n, samples), ca.MX.sym("circles", 3, circles)

@@ -30,9 +30,13 @@ from scipy.interpolate import BSpline
 from armtraj.arm import MOUNT_RADIUS, Arm
 from armtraj.codegen import BufferedFunction, compiled
 from armtraj.geometry import Body
-from armtraj.ocp.transcription import _soft_body_height
-from armtraj.planner.path import _clamped_knots
-from armtraj.planner.retime import RetimeConfig, reachable_profile_function
+from armtraj.ocp.transcription import soft_body_height
+from armtraj.planner.path import _clamped_knots, link_circle_gaps
+from armtraj.planner.retime import (
+    RetimeConfig,
+    path_terms_function,
+    reachable_profile_function,
+)
 from armtraj.problem import Problem
 
 #: A joint without limits: the penalty's bounds, far outside any motion.
@@ -132,7 +136,6 @@ class PathOptimiser:
     def _objective_function(self) -> ca.Function:
         """``(c, q_start, q_goal, circles, clearance, q_lo, q_hi, tool_limit) -> (J, dJ/dc)``."""
         arm, cfg, m, n = self.arm, self.config, self.coefficients, self.arm.n
-        model = arm.model
         c = ca.MX.sym("c", m - 4, n)
         q_start, q_goal = ca.MX.sym("q_start", n), ca.MX.sym("q_goal", n)
         circles = ca.MX.sym("circles", 3, self.circles)
@@ -147,15 +150,7 @@ class PathOptimiser:
         G = cfg.grid
         s = np.linspace(0.0, 1.0, G + 1)
         q, dq, ddq = (ca.mtimes(basis(s, k), ctrl).T for k in range(3))  # n x (G + 1)
-        qs, dqs, ddqs = (ca.SX.sym(name, n) for name in ("q", "dq", "ddq"))
-        H = model.mass_matrix(qs)
-        v = model.tool_velocity(qs, dqs)
-        terms = ca.Function(
-            "path_terms",
-            [qs, dqs, ddqs],
-            [H @ dqs, H @ ddqs + model.coriolis(qs, dqs), model.gravity(qs), ca.dot(v, v)],
-        )
-        a, b, g, tool2 = terms.map(G + 1)(q, dq, ddq)
+        a, b, g, tool2 = path_terms_function(arm).map(G + 1)(q, dq, ddq)
         vmax = np.asarray(arm.velocity_limit) * (1 - self.retime.speed_margin)
         x_max = tool_limit**2 / ca.fmax(tool2, 1e-12)
         for j in range(n):
@@ -172,24 +167,20 @@ class PathOptimiser:
         pose = ca.SX.sym("pose", n)
         obstacles = ca.SX.sym("obstacles", 3, self.circles)
         keep, lo, hi = ca.SX.sym("keep"), ca.SX.sym("lo", n), ca.SX.sym("hi", n)
-        joints = model.joint_positions(pose)
+        joints = arm.model.joint_positions(pose)
         short = ca.sumsqr(ca.fmax(lo - pose, 0)) + ca.sumsqr(ca.fmax(pose - hi, 0))
+        gaps = link_circle_gaps(joints, obstacles)  # link-major
         for i in range(n):
-            p0, p1 = joints[:, i], joints[:, i + 1]
-            link = p1 - p0
-            for k in range(self.circles):
-                centre = obstacles[:2, k]
-                along = ca.fmin(ca.fmax(ca.dot(centre - p0, link) / ca.dot(link, link), 0), 1)
-                gap = ca.norm_2(p0 + along * link - centre) - obstacles[2, k]
+            for gap in gaps[i * self.circles : (i + 1) * self.circles]:
                 short += ca.fmax(keep - gap, 0) ** 2
             if self.body is not None:
+                p0, p1 = joints[:, i], joints[:, i + 1]
                 if i == 0:  # link 1 starts at the mount's edge, as in the OCP
-                    p0 = p0 + link * (MOUNT_RADIUS / arm.lengths[0])
+                    p0 = p0 + (p1 - p0) * (MOUNT_RADIUS / arm.lengths[0])
                 for t in np.linspace(0.0, 1.0, cfg.body_points):
                     point = p0 + t * (p1 - p0)
-                    short += (
-                        ca.fmax(keep - (point[1] - _soft_body_height(self.body, point[0])), 0) ** 2
-                    )
+                    above = point[1] - soft_body_height(self.body, point[0])
+                    short += ca.fmax(keep - above, 0) ** 2
         shortfall = ca.Function("shortfall", [pose, obstacles, keep, lo, hi], [short])
         samples = ca.mtimes(basis(np.linspace(0.0, 1.0, cfg.samples)), ctrl).T
         penalty = ca.sum2(shortfall.map(cfg.samples)(samples, circles, clearance, q_lo, q_hi))

@@ -56,14 +56,7 @@ class Retimer:
         self.config = config or RetimeConfig()
         self.arm = arm
         n = arm.n
-        model = arm.model
-        q, dq, ddq = (ca.SX.sym(name, n) for name in ("q", "dq", "ddq"))
-        H = model.mass_matrix(q)
-        a = H @ dq
-        b = H @ ddq + model.coriolis(q, dq)
-        c = model.gravity(q)
-        v = model.tool_velocity(q, dq)
-        terms = ca.Function("path_terms", [q, dq, ddq], [a, b, c, ca.dot(v, v)])
+        terms = path_terms_function(arm)
         self._terms = BufferedFunction(compiled(terms.map(self.config.grid + 1)))
         self._profile = BufferedFunction(
             compiled(reachable_profile_function(n, self.config.grid + 1))
@@ -154,6 +147,17 @@ class Retimer:
             geometry = (arc, sigma, q, dq, tuple(m.T for m in self._terms(q.T, dq.T, ddq.T)))
         self._last = (path, geometry)
         return geometry
+
+
+def path_terms_function(arm: Arm) -> ca.Function:
+    """``(q, q', q'') -> (a, b, c, |tool velocity|^2 per unit sdot^2)`` at one point of a path:
+    the path dynamics tau = a sddot + b sdot^2 + c of the module docstring."""
+    model = arm.model
+    q, dq, ddq = (ca.SX.sym(name, arm.n) for name in ("q", "dq", "ddq"))
+    H = model.mass_matrix(q)
+    v = model.tool_velocity(q, dq)
+    outputs = [H @ dq, H @ ddq + model.coriolis(q, dq), model.gravity(q), ca.dot(v, v)]
+    return ca.Function("path_terms", [q, dq, ddq], outputs)
 
 
 #: |alpha| or a denominator below this counts as zero in the eliminations.
