@@ -115,19 +115,26 @@ def circle_gaps(arm: Arm, q: np.ndarray, circles: np.ndarray) -> np.ndarray:
     return segment_point_distance(a, b, centres) - circles[:, 2]
 
 
-def circle_gaps_with_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray):
-    """Link-to-circle gaps (S, n, C) as `circle_gaps`, for a batch of poses q (S, n), and
-    their gradients with respect to q (S, n, C, n)."""
+def joint_position_jacobian(arm: Arm, q: np.ndarray) -> np.ndarray:
+    """d(joint k's position)/d q_j for a batch of poses q (S, n): (S, n + 1, n, 2), the sum
+    over links i in [j, k) of L_i times link i's unit normal."""
     q = np.asarray(q, float)
     S, n = q.shape
-    p = joint_positions_np(arm, q)  # (S, n+1, 2)
     phi = np.cumsum(q, axis=1)
     perp = np.stack([-np.sin(phi), np.cos(phi)], axis=-1) * np.asarray(arm.lengths)[:, None]
-    # dP[k, j] = d(joint k position)/d q_j = sum over links i in [j, k) of L_i perp_i
     dP = np.zeros((S, n + 1, n, 2))
     for k in range(1, n + 1):
         for j in range(k):
             dP[:, k, j] = perp[:, j:k].sum(axis=1)
+    return dP
+
+
+def circle_gaps_with_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray):
+    """Link-to-circle gaps (S, n, C) as `circle_gaps`, for a batch of poses q (S, n), and
+    their gradients with respect to q (S, n, C, n)."""
+    q = np.asarray(q, float)
+    p = joint_positions_np(arm, q)  # (S, n+1, 2)
+    dP = joint_position_jacobian(arm, q)
     a, b = p[:, :-1, None, :], p[:, 1:, None, :]  # (S, n, 1, 2)
     centre = circles[None, None, :, :2]
     ab = b - a
@@ -143,7 +150,16 @@ def circle_gaps_with_gradient(arm: Arm, q: np.ndarray, circles: np.ndarray):
 
 
 def _segment_body_gap(body: Body, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Exact min over each segment's points with x in range of y - profile(x); +inf if none.
+    """Exact min over each segment's points with x in range of y - profile(x); +inf if none."""
+    return _segment_body_minimum(body, a, b)[0]
+
+
+def _segment_body_minimum(
+    body: Body, a: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`_segment_body_gap` (m,) with where it is attained: the segment parameter s in [0, 1]
+    and whether s is an end of the profile's x range inside the segment (the minimiser then
+    slides along the segment as it moves) rather than a segment end or a stationary point.
 
     Along a segment x, y are linear in s in [0, 1], so the gap is a polynomial in s and its
     minimum lies at an end of the admissible interval or at a real root of its derivative.
@@ -160,6 +176,8 @@ def _segment_body_gap(body: Body, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     flat = np.abs(dx) < 1e-15
     inside = (a[:, 0] >= lo) & (a[:, 0] <= hi)
     empty = np.where(flat, ~inside, (s0 > 1.0) | (s1 < 0.0))
+    # an end of the x range strictly inside the segment
+    at_range = np.stack([~flat & (s0 > 0.0), ~flat & (s1 < 1.0)], axis=1)
     s0 = np.where(flat, 0.0, np.clip(s0, 0.0, 1.0))
     s1 = np.where(flat, 1.0, np.clip(s1, 0.0, 1.0))
 
@@ -180,13 +198,16 @@ def _segment_body_gap(body: Body, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     coeffs[:, -2] += b[:, 1] - a[:, 1]
     coeffs[:, -1] += a[:, 1]
 
-    candidates = [s0, s1]
     deriv = coeffs[:, :-1] * np.arange(deg, 0, -1)
     roots = _batch_real_roots(deriv)
     roots = np.where((roots >= s0[:, None]) & (roots <= s1[:, None]), roots, s0[:, None])
-    s_all = np.concatenate([np.stack(candidates, 1), roots], axis=1)
-    values = _batch_polyval(coeffs, s_all).min(axis=1)
-    return np.where(empty, np.inf, values)
+    s_all = np.concatenate([np.stack([s0, s1], 1), roots], axis=1)
+    values = _batch_polyval(coeffs, s_all)
+    best = values.argmin(axis=1)  # ties go to the range's ends, listed first
+    rows = np.arange(m)
+    sliding = np.zeros(m, bool)
+    sliding[best < 2] = at_range[rows[best < 2], best[best < 2]]
+    return np.where(empty, np.inf, values[rows, best]), s_all[rows, best], sliding & ~empty
 
 
 def _poly_mul_linear(p: np.ndarray, lin: np.ndarray) -> np.ndarray:
@@ -250,6 +271,31 @@ def body_gaps(arm: Arm, q: np.ndarray, body: Body) -> np.ndarray:
     a, b = body_segments(arm, q)
     gaps = _segment_body_gap(body, a, b)
     return gaps.reshape(lead + (arm.n,))
+
+
+def body_gaps_with_gradient(arm: Arm, q: np.ndarray, body: Body):
+    """`body_gaps` of a batch of poses q (S, n) and their gradients with respect to q
+    (S, n links, n joints), exact: at the minimiser the gap's derivative along the segment
+    vanishes (or the minimiser is a segment end, fixed), so the gradient is that of y -
+    profile(x) at the point itself; where the minimiser is an end of the profile's x range
+    inside the link, it slides along the link to stay at that x. Zero where a link has no
+    point over the x range."""
+    q = np.asarray(q, float)
+    S, n = q.shape
+    a, b = body_segments(arm, q)  # (S, n, 2)
+    gaps, s, sliding = _segment_body_minimum(body, a, b)
+    gaps, s, sliding = gaps.reshape(S, n), s.reshape(S, n), sliding.reshape(S, n)
+    dP = joint_position_jacobian(arm, q)  # (S, n+1, n, 2)
+    da, db = dP[:, :-1].copy(), dP[:, 1:]
+    # link 1 starts at the mount's edge: MOUNT_RADIUS along its direction
+    da[:, 0, 0] = MOUNT_RADIUS * np.stack([-np.sin(q[:, 0]), np.cos(q[:, 0])], axis=-1)
+    dpoint = (1 - s)[..., None, None] * da + s[..., None, None] * db  # (S, n, n_q, 2)
+    x = a[..., 0] + s * (b[..., 0] - a[..., 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        along = (b[..., 1] - a[..., 1]) / (b[..., 0] - a[..., 0])
+    slope = np.where(sliding, along, np.polyval(np.polyder(np.asarray(body.poly, float)), x))
+    grad = dpoint[..., 1] - slope[..., None] * dpoint[..., 0]
+    return gaps, np.where(np.isfinite(gaps)[..., None], grad, 0.0)
 
 
 def pose_clearance(arm: Arm, q: np.ndarray, circles: np.ndarray, body: Body | None) -> np.ndarray:

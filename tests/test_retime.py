@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from armtraj.arm import Arm
-from armtraj.geometry import circle_gaps, circle_gaps_with_gradient
+from armtraj.geometry import (
+    Body,
+    body_gaps,
+    body_gaps_with_gradient,
+    circle_gaps,
+    circle_gaps_with_gradient,
+    hera_body,
+)
 from armtraj.ocp.exact import solve
 from armtraj.paper import load_case
 from armtraj.planner.path import ArcPath, PathConfig, clear_path, fit_path, fit_paths, line_path
@@ -170,6 +177,46 @@ def test_circle_gap_gradient_matches_geometry_and_finite_differences():
             2 * eps
         )
         np.testing.assert_allclose(grad[..., j], numeric, atol=1e-6)
+
+
+@pytest.mark.parametrize("links", [2, 3])
+def test_body_gap_gradient_is_exact_where_the_minimiser_is_inside_at_an_end_or_at_the_range(
+    links,
+):
+    """`body_gaps_with_gradient`: the gaps of `body_gaps` and their gradients, equal to
+    central differences for every kind of minimiser (a stationary point of the link's gap,
+    a link end, an end of the profile's x range that slides along the link)."""
+    from armtraj.arm import hera_arm
+
+    arm = hera_arm()
+    if links == 3:
+        arm = Arm(
+            lengths=(0.13, 0.132, 0.1),
+            com=(0.0, 0.064, 0.05),
+            inertia=(0.0013, 0.0013, 0.001),
+            mass=(0.17, 0.29, 0.2),
+            torque_limit=(10.0, 10.0, 5.0),
+            velocity_limit=(4.0, 3.0, 3.0),
+        )
+    rng = np.random.default_rng(links)
+    q = rng.uniform(-0.5, 3.6, (4000, links))
+    for body in (hera_body(), Body((2.0, 0.1, -0.05), (-0.2, 0.15))):
+        gaps, grad = body_gaps_with_gradient(arm, q, body)
+        np.testing.assert_array_equal(gaps, body_gaps(arm, q, body))
+        eps = 1e-7
+        shifts = eps * np.eye(links)
+        with np.errstate(invalid="ignore"):  # inf - inf where a link is off the profile
+            numeric = np.stack(
+                [
+                    (body_gaps(arm, q + e, body) - body_gaps(arm, q - e, body)) / (2 * eps)
+                    for e in shifts
+                ],
+                axis=-1,
+            )
+        over = np.isfinite(gaps)
+        assert over.sum() > 1000
+        np.testing.assert_allclose(grad[over], numeric[over], atol=1e-6)
+        assert np.all(grad[~over] == 0.0)
 
 
 def test_clearing_pushes_a_path_out_of_a_circle_it_cuts_and_leaves_a_clear_one_alone(case1):

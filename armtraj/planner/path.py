@@ -22,6 +22,7 @@ from armtraj.geometry import (
     Body,
     body_gaps,
     body_gaps_below,
+    body_gaps_with_gradient,
     circle_gaps,
 )
 from armtraj.trajectory import Guess
@@ -171,7 +172,8 @@ def clear_path(
         rows, at = np.unique(hit[:, 0], return_inverse=True)
         grad = circle_grad[rows]  # only where constrained
         if body is not None:
-            grad = np.concatenate([grad, _body_gradient(arm, q[rows], body)], axis=2)
+            body_grad = body_gaps_with_gradient(arm, q[rows], body)[1]
+            grad = np.concatenate([grad, body_grad[:, :, None, :]], axis=2)
         # d gap / d ctrl[f, j] = B0[i, f] * d gap / d q_j
         G = (B0[hit[:, 0], :, None] * grad[at, hit[:, 1], hit[:, 2], None, :]).reshape(len(hit), -1)
         GW = G @ inverse
@@ -199,22 +201,6 @@ def obstacle_gaps(
         return gaps
     body_gap = body_gaps(arm, q, body) if below is None else body_gaps_below(arm, q, body, below)
     return np.concatenate([gaps, body_gap[..., None]], axis=-1)
-
-
-def _body_gradient(arm: Arm, q: np.ndarray, body: Body) -> np.ndarray:
-    """The gradient of every link's gap to the body with respect to q, (S, n, 1, n), by
-    central differences (the gap is piecewise: a profile over x)."""
-    step = 1e-6
-    shifts = step * np.eye(q.shape[1])
-    with np.errstate(invalid="ignore"):  # inf - inf where a link has no point over the profile
-        grad = np.stack(
-            [
-                (body_gaps(arm, q + e, body) - body_gaps(arm, q - e, body)) / (2 * step)
-                for e in shifts
-            ],
-            axis=-1,
-        )  # (S, n, n)
-    return np.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)[:, :, None, :]
 
 
 def link_circle_gaps(joints: ca.SX, centres: ca.SX) -> list[ca.SX]:
