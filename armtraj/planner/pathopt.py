@@ -12,14 +12,17 @@ where T is the time-optimal timing of the path (`retime.reachable_profile_functi
 grid equally spaced in the spline parameter, which CasADi differentiates through its
 eliminations) and the penalty keeps the circles', the body's and the joint limits' margins at
 a few dozen samples. One compiled function gives J and its gradient (reverse mode), and
-a few steps of L-BFGS take ten evaluations of it. The optimised path is one more hypothesis: it is
-cleared, retimed and projected by the planner's own stages and judged by the check like any
+L-BFGS takes at most twenty evaluations of it. The optimised path is one more hypothesis:
+it is cleared, retimed and projected by the planner's own stages and judged by the check like any
 other, so a path the optimiser made worse (its grid and penalty are not the retiming's and
-the clearing's) is just slower and loses.
+the clearing's) is just slower and loses. Where the last iterate comes past the clearance,
+the lowest iterate that kept it is returned too (`Optimised.keeping`): near a stretched arm
+the clearing takes the last millimetre back only by bending the elbow far.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -48,8 +51,9 @@ class PathOptConfig:
     """The path optimiser's objective and budget."""
 
     #: evaluations of the objective and its gradient per path, at most (L-BFGS stops
-    #: earlier at a stationary point or a line search that finds nothing lower)
-    evaluations: int = 10
+    #: earlier at a stationary point, a line search that finds nothing lower or a small
+    #: gain): 10 left the benchmark's worst task at +6.5%, 20 at +3.2%
+    evaluations: int = 20
     grid: int = 50  #: intervals of the timing's grid, equally spaced in the spline parameter
     samples: int = 64  #: path samples the clearance and joint-limit penalty looks at
     body_points: int = 5  #: points per link checked against the body at each sample
@@ -57,10 +61,14 @@ class PathOptConfig:
     #: m (rad) beyond the clearance (joint-limit backoff) the penalty asks for: the clearing's
     #: tolerance, so that a clearing after the optimiser need not move the path
     margin: float = 0.0005
+    #: m (rad) past the clearance (a joint limit) at which `Optimised.keeping` is kept: the
+    #: clearing's tolerance, within which it leaves a path as it is
+    tolerance: float = 0.0005
     first_step: float = 0.05  #: rad, the largest coefficient change of the first step
     #: stop once a step lowers J by less than this fraction of its start: most paths are
-    #: near an optimum already, and two or three evaluations say so
-    progress: float = 0.002
+    #: near an optimum already, and two or three evaluations say so (0.002 stopped a fresh
+    #: task's path at +5.4%: a small step came before larger ones)
+    progress: float = 0.001
     memory: int = 8  #: L-BFGS correction pairs kept
 
     def __post_init__(self) -> None:
@@ -68,8 +76,8 @@ class PathOptConfig:
             raise ValueError("PathOptConfig: evaluations >= 0, grid, samples, body_points >= 2")
         if not (self.penalty > 0 and self.first_step > 0) or self.memory < 1 or self.progress < 0:
             raise ValueError("PathOptConfig: penalty, first_step, memory positive, progress >= 0")
-        if self.margin < 0:
-            raise ValueError("PathOptConfig.margin: must be >= 0")
+        if self.margin < 0 or self.tolerance < 0:
+            raise ValueError("PathOptConfig: margin and tolerance must be >= 0")
 
 
 class PathOptimiser:
@@ -94,12 +102,12 @@ class PathOptimiser:
     def _objective(self) -> BufferedFunction:
         return BufferedFunction(compiled(self._objective_function()))
 
-    def optimise(self, problem: Problem, path: BSpline) -> BSpline:
+    def optimise(self, problem: Problem, path: BSpline) -> Optimised:
         """``path`` with its free coefficients moved to lower `J` (the ends stay pinned);
         ``path`` itself where the optimiser has no evaluations or finds nothing lower."""
         cfg, m, n = self.config, self.coefficients, self.arm.n
         if cfg.evaluations == 0 or len(path.c) != m:
-            return path
+            return Optimised(path, math.inf)
         ctrl = np.array(path.c, float)
         if problem.arm.joint_limits is not None:
             lo, hi = np.asarray(problem.arm.joint_limits, float).T
@@ -118,20 +126,32 @@ class PathOptimiser:
         )
         objective = self._objective
 
-        def value_and_gradient(z: np.ndarray) -> tuple[float, np.ndarray]:
-            value, gradient = objective(z.reshape(m - 4, n), *params)
-            return float(value.item()), gradient.ravel()
+        def evaluate(z: np.ndarray) -> _Evaluation:
+            value, gradient, duration, worst = objective(z.reshape(m - 4, n), *params)
+            # how far the samples come past the clearance or a limit (< 0: short of it)
+            past = float(worst.item()) - cfg.margin
+            return _Evaluation(
+                z, float(value.item()), gradient.ravel(), float(duration.item()), past
+            )
 
-        z, value, start = _lbfgs(value_and_gradient, ctrl[2 : m - 2].ravel(), cfg)
-        if not (np.isfinite(start) and value < start):
-            return path
+        start, last, kept = _lbfgs(evaluate, ctrl[2 : m - 2].ravel(), cfg)
+        if not (np.isfinite(start.value) and last.value < start.value):
+            return Optimised(path, math.inf)
         # The penalty is soft; the joint limits are kept hard by the spline's convex hull:
         # no coefficient goes further past a limit than it was (with the margin)
         free = ctrl[2 : m - 2]
-        ctrl[2 : m - 2] = np.clip(
-            z.reshape(m - 4, n), np.minimum(free, q_lo), np.maximum(free, q_hi)
-        )
-        return BSpline(path.t, ctrl, 3)
+
+        def spline(z: np.ndarray) -> BSpline:
+            coefficients = ctrl.copy()
+            coefficients[2 : m - 2] = np.clip(
+                z.reshape(m - 4, n), np.minimum(free, q_lo), np.maximum(free, q_hi)
+            )
+            return BSpline(path.t, coefficients, 3)
+
+        keeping = None
+        if last.past > cfg.tolerance and kept is not None and kept is not start:
+            keeping = spline(kept.z)
+        return Optimised(spline(last.z), last.duration, keeping)
 
     def _objective_function(self) -> ca.Function:
         """``(c, q_start, q_goal, circles, clearance, q_lo, q_hi, tool_limit) -> (J, dJ/dc)``."""
@@ -168,38 +188,69 @@ class PathOptimiser:
         obstacles = ca.SX.sym("obstacles", 3, self.circles)
         keep, lo, hi = ca.SX.sym("keep"), ca.SX.sym("lo", n), ca.SX.sym("hi", n)
         joints = arm.model.joint_positions(pose)
-        short = ca.sumsqr(ca.fmax(lo - pose, 0)) + ca.sumsqr(ca.fmax(pose - hi, 0))
         gaps = link_circle_gaps(joints, obstacles)  # link-major
         for i in range(n):
-            for gap in gaps[i * self.circles : (i + 1) * self.circles]:
-                short += ca.fmax(keep - gap, 0) ** 2
             if self.body is not None:
                 p0, p1 = joints[:, i], joints[:, i + 1]
                 if i == 0:  # link 1 starts at the mount's edge, as in the OCP
                     p0 = p0 + (p1 - p0) * (MOUNT_RADIUS / arm.lengths[0])
                 for t in np.linspace(0.0, 1.0, cfg.body_points):
                     point = p0 + t * (p1 - p0)
-                    above = point[1] - soft_body_height(self.body, point[0])
-                    short += ca.fmax(keep - above, 0) ** 2
-        shortfall = ca.Function("shortfall", [pose, obstacles, keep, lo, hi], [short])
+                    gaps.append(point[1] - soft_body_height(self.body, point[0]))
+        short = ca.vertcat(*[keep - gap for gap in gaps], lo - pose, pose - hi)  # > 0: short
+        shortfall = ca.Function(
+            "shortfall",
+            [pose, obstacles, keep, lo, hi],
+            [ca.sumsqr(ca.fmax(short, 0)), ca.mmax(short)],
+        )
         samples = ca.mtimes(basis(np.linspace(0.0, 1.0, cfg.samples)), ctrl).T
-        penalty = ca.sum2(shortfall.map(cfg.samples)(samples, circles, clearance, q_lo, q_hi))
+        squares, worst = shortfall.map(cfg.samples)(samples, circles, clearance, q_lo, q_hi)
 
-        J = duration + cfg.penalty * penalty
+        J = duration + cfg.penalty * ca.sum2(squares)
         inputs = [c, q_start, q_goal, circles, clearance, q_lo, q_hi, tool_limit]
-        return ca.Function("path_objective", inputs, [J, ca.densify(ca.gradient(J, c))])
+        outputs = [J, ca.densify(ca.gradient(J, c)), duration, ca.mmax(worst)]
+        return ca.Function("path_objective", inputs, outputs)
 
 
-def _lbfgs(value_and_gradient, z: np.ndarray, cfg: PathOptConfig):
+@dataclass(frozen=True)
+class Optimised:
+    """What `PathOptimiser.optimise` found."""
+
+    path: BSpline  #: the last iterate (the start itself where nothing was lower)
+    duration: float  #: its timing on the optimiser's grid (s; inf where it is the start)
+    #: where ``path`` comes past the clearance by more than the tolerance at the samples:
+    #: the lowest iterate that did not (None: no such iterate besides the start). Near a
+    #: stretched arm the clearing can take a millimetre back only by bending the elbow
+    #: far, and that iterate is then the faster path.
+    keeping: BSpline | None = None
+
+
+@dataclass(frozen=True)
+class _Evaluation:
+    z: np.ndarray  #: the free coefficients
+    value: float  #: J
+    gradient: np.ndarray
+    duration: float  #: J's timing term
+    past: float  #: how far the samples come past the clearance (or a joint limit)
+
+
+def _lbfgs(evaluate, z: np.ndarray, cfg: PathOptConfig):
     """L-BFGS with a backtracking (Armijo) line search, for at most ``cfg.evaluations``
-    evaluations: ``(z, value, value at the start)``. Written out rather than SciPy's
-    L-BFGS-B: on 24 variables its per-call overhead was as large as the objective's
-    evaluations, and its BLAS threads doubled the process time."""
-    value, gradient = value_and_gradient(z)
-    start, evaluations = value, 1
+    evaluations: the start's, the last accepted iterate's and the lowest accepted one's
+    (the start included) that comes no further past the clearance than ``cfg.tolerance``
+    (None if none) `_Evaluation`. Written out rather than SciPy's L-BFGS-B: on 24
+    variables its per-call overhead was as large as the objective's evaluations, and its
+    BLAS threads doubled the process time."""
+    start = current = evaluate(z)
+    kept = start if start.past <= cfg.tolerance else None
+    evaluations = 1
     steps: list[tuple[np.ndarray, np.ndarray, float]] = []  # (s, y, 1 / y.s)
-    while evaluations < cfg.evaluations and np.isfinite(value) and np.all(np.isfinite(gradient)):
-        direction = -gradient
+    while (
+        evaluations < cfg.evaluations
+        and np.isfinite(current.value)
+        and np.all(np.isfinite(current.gradient))
+    ):
+        direction = -current.gradient
         alphas = []
         for s, y, rho in reversed(steps):  # the two-loop recursion
             alpha = rho * (s @ direction)
@@ -215,25 +266,26 @@ def _lbfgs(value_and_gradient, z: np.ndarray, cfg: PathOptConfig):
             if largest == 0.0:
                 break  # stationary
             direction = direction * (cfg.first_step / largest)
-        slope = float(gradient @ direction)
+        slope = float(current.gradient @ direction)
         if not slope < 0:  # not a descent direction: start the memory afresh
             steps.clear()
             continue
-        t, accepted = 1.0, False
+        t, trial = 1.0, None
         while evaluations < cfg.evaluations:
-            trial, trial_gradient = value_and_gradient(z + t * direction)
+            trial = evaluate(current.z + t * direction)
             evaluations += 1
-            if trial <= value + 1e-4 * t * slope:
-                accepted = True
+            if trial.value <= current.value + 1e-4 * t * slope:
                 break
-            t *= 0.5
-        if not accepted:
+            trial, t = None, t * 0.5
+        if trial is None:
             break
-        s, y = t * direction, trial_gradient - gradient
+        s, y = t * direction, trial.gradient - current.gradient
         if y @ s > 1e-12:
             steps = (steps + [(s, y, 1.0 / float(y @ s))])[-cfg.memory :]
-        gain = value - trial
-        z, value, gradient = z + s, trial, trial_gradient
-        if gain < cfg.progress * abs(start):
+        gain = current.value - trial.value
+        current = trial
+        if trial.past <= cfg.tolerance:
+            kept = trial  # the values only go down: the lowest so far
+        if gain < cfg.progress * abs(start.value):
             break
-    return z, value, start
+    return start, current, kept

@@ -528,7 +528,7 @@ class Planner:
         if self.config.optimise_paths == 0:
             return timed
         t0 = time.perf_counter()
-        optimiser, retimer = self._path_optimiser(problem), self._retimer(problem)
+        optimiser = self._path_optimiser(problem)
         better, modes = [], []
         for timing, path, hyp in timed[: self.config.projections]:
             if timing is None or len(modes) >= self.config.optimise_paths:
@@ -537,15 +537,31 @@ class Planner:
             if any(same_mode(*mode, *other) for other in modes):
                 continue  # another path of a mode optimised already: it would end near it
             modes.append(mode)
-            optimised = self._cleared(problem, optimiser.optimise(problem, path))
-            if optimised is path or self._cuts_a_circle(problem, optimised):
-                continue
-            faster = retimer.timing(problem, optimised)
+            found = optimiser.optimise(problem, path)
+            optimised, faster = self._cleared_and_timed(problem, found.path, path)
+            if found.keeping is not None and (
+                faster is None or faster.t_f > CLEARING_COST * found.duration
+            ):
+                # the clearing took back more than a little: the last iterate that kept
+                # the clearance may be the faster path
+                kept, kept_timing = self._cleared_and_timed(problem, found.keeping, path)
+                if kept_timing is not None and (faster is None or kept_timing.t_f < faster.t_f):
+                    optimised, faster = kept, kept_timing
             if faster is not None and faster.t_f < timing.t_f:
                 hypothesis = Hypothesis(f"{hyp.source}+optimised", optimised, hyp.guess)
                 better.append((faster, optimised, hypothesis))
         stages["optimise_s"] = time.perf_counter() - t0
         return sorted(timed + better, key=lambda item: math.inf if item[0] is None else item[0].t_f)
+
+    def _cleared_and_timed(
+        self, problem: Problem, optimised: BSpline, start: BSpline
+    ) -> tuple[BSpline, Timing | None]:
+        """An optimised path cleared, and its timing (None where it is ``start`` or the
+        clearing could not take it out of a circle)."""
+        cleared = self._cleared(problem, optimised)
+        if optimised is start or self._cuts_a_circle(problem, cleared):
+            return cleared, None
+        return cleared, self._retimer(problem).timing(problem, cleared)
 
     def _mode(self, problem: Problem, path: BSpline) -> tuple[np.ndarray, tuple[int, ...]]:
         """A path's samples and homotopy signature, for `same_mode`."""
@@ -856,6 +872,11 @@ SPEED_ROOM = 1 - 1e-3
 #: this factor around it (the projection's own remedy, a 1% stretch of the whole motion in
 #: time, leaves about 2% of torque everywhere)
 TORQUE_STEP = 0.98
+
+#: An optimised path whose cleared timing is this factor slower than the optimiser's own
+#: estimate of its timing was moved far by the clearing: its last iterate that kept the
+#: clearance is timed too (paper case 2, a circle just beyond the stretched arm's reach)
+CLEARING_COST = 1.01
 
 #: A hypothesis that goes through a circle and whose retimed t_f is this factor faster than
 #: every clear one's makes the planner try the grid's shortest path: a faster way round
