@@ -103,8 +103,9 @@ class PathOptimiser:
         return BufferedFunction(compiled(self._objective_function()))
 
     def optimise(self, problem: Problem, path: BSpline) -> Optimised:
-        """``path`` with its free coefficients moved to lower `J` (the ends stay pinned);
-        ``path`` itself where the optimiser has no evaluations or finds nothing lower."""
+        """`Optimised`: ``path`` with its free coefficients moved to lower `J` (the ends
+        stay pinned), or ``path`` itself where the optimiser has no evaluations or finds
+        nothing lower."""
         cfg, m, n = self.config, self.coefficients, self.arm.n
         if cfg.evaluations == 0 or len(path.c) != m:
             return Optimised(path, math.inf)
@@ -154,7 +155,8 @@ class PathOptimiser:
         return Optimised(spline(last.z), last.duration, keeping)
 
     def _objective_function(self) -> ca.Function:
-        """``(c, q_start, q_goal, circles, clearance, q_lo, q_hi, tool_limit) -> (J, dJ/dc)``."""
+        """``(c, q_start, q_goal, circles, clearance, q_lo, q_hi, tool_limit) -> (J, dJ/dc,
+        T, the samples' largest shortfall of the clearance or a joint limit)``."""
         arm, cfg, m, n = self.arm, self.config, self.coefficients, self.arm.n
         c = ca.MX.sym("c", m - 4, n)
         q_start, q_goal = ca.MX.sym("q_start", n), ca.MX.sym("q_goal", n)
