@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from armtraj.arm import Arm
+from armtraj.arm import Arm, hera_arm
 from armtraj.geometry import (
     Body,
     body_gaps,
@@ -28,6 +28,20 @@ from armtraj.trajectory import Guess
 def case1():
     problem = load_case(1)
     return problem, solve(problem, starts=1)
+
+
+def arm_of(links: int) -> Arm:
+    """HERA's arm, or a 3-link arm of its size."""
+    if links == 2:
+        return hera_arm()
+    return Arm(
+        lengths=(0.13, 0.132, 0.1),
+        com=(0.0, 0.064, 0.05),
+        inertia=(0.0013, 0.0013, 0.001),
+        mass=(0.17, 0.29, 0.2),
+        torque_limit=(10.0, 10.0, 5.0),
+        velocity_limit=(4.0, 3.0, 3.0),
+    )
 
 
 def _guess(traj) -> Guess:
@@ -186,18 +200,7 @@ def test_body_gap_gradient_is_exact_where_the_minimiser_is_inside_at_an_end_or_a
     """`body_gaps_with_gradient`: the gaps of `body_gaps` and their gradients, equal to
     central differences for every kind of minimiser (a stationary point of the link's gap,
     a link end, an end of the profile's x range that slides along the link)."""
-    from armtraj.arm import hera_arm
-
-    arm = hera_arm()
-    if links == 3:
-        arm = Arm(
-            lengths=(0.13, 0.132, 0.1),
-            com=(0.0, 0.064, 0.05),
-            inertia=(0.0013, 0.0013, 0.001),
-            mass=(0.17, 0.29, 0.2),
-            torque_limit=(10.0, 10.0, 5.0),
-            velocity_limit=(4.0, 3.0, 3.0),
-        )
+    arm = arm_of(links)
     rng = np.random.default_rng(links)
     q = rng.uniform(-0.5, 3.6, (4000, links))
     for body in (hera_body(), Body((2.0, 0.1, -0.05), (-0.2, 0.15))):
@@ -271,19 +274,9 @@ def test_clearing_the_optimal_path_keeps_its_time():
 def test_the_clearings_compiled_circle_gaps_are_numpys(links):
     """The clearing's compiled kernel gives `geometry.circle_gaps_with_gradient`'s gaps and
     gradients (to rounding), for any link count, in its (S, n links, C, n joints) layout."""
-    from armtraj.arm import hera_arm
     from armtraj.planner.path import _circle_kernel
 
-    arm = hera_arm()
-    if links == 3:
-        arm = Arm(
-            lengths=(0.13, 0.132, 0.1),
-            com=(0.0, 0.064, 0.05),
-            inertia=(0.0013, 0.0013, 0.001),
-            mass=(0.17, 0.29, 0.2),
-            torque_limit=(10.0, 10.0, 5.0),
-            velocity_limit=(4.0, 3.0, 3.0),
-        )
+    arm = arm_of(links)
     circles = np.array([[0.1, 0.15, 0.02], [-0.12, 0.1, 0.03], [0.0, 0.25, 0.01]])
     q = np.random.default_rng(links).uniform(-3.0, 3.0, (64, links))
     gaps, grad = _circle_kernel(arm, len(circles), len(q))(q.T, circles.T)
