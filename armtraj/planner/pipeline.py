@@ -81,13 +81,7 @@ MODES = ("raw", "project", "refine")
 #: projected prediction: 9 iterations median instead of 25 (the exact solver's defaults),
 #: t_f within 0.04% of the exact optimum at the median. Five acceptable iterations in a row,
 #: not two: two stopped paper cases 2 and 4 at +0.42 and +0.51% (five: within 0.05%).
-#: The linear solves without residual checks and without MUMPS's own scaling and
-#: permutation (the KKT system of a start this close is well conditioned): the same
-#: iterations and t_f to 1e-6 over 71 captured refinements, 17% less process time.
 REFINE_IPOPT = {
-    "fast_step_computation": "yes",
-    "mumps_scaling": 0,
-    "mumps_permuting_scaling": 0,
     "mu_strategy": "monotone",
     "mu_init": 1e-5,
     "bound_push": 1e-8,
