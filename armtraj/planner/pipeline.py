@@ -28,7 +28,8 @@
    (`armtraj.check.certificate`, 2-link arms, milliseconds) first tries to prove that no
    collision-free path exists (``status: infeasible``, ``method: certificate``); otherwise one
    more candidate is planned from the shortest path of a coarse joint-space grid (the
-   rescue), and if that fails too the exact multi-start solution replaces the candidate
+   rescue; in ``raw`` mode the network's paths are planned in ``project`` mode first), and
+   if that fails too the exact multi-start solution replaces the candidate
    (``method: fallback-exact``), itself verified.
 
 Every returned trajectory carries a `PlanRecord` (``plan``): its stages' wall times, who
@@ -389,17 +390,29 @@ class Planner:
                 )
         iterations = first.iterations
         if self.config.rescue is not None:
-            # The network's path goes the wrong way round: try the shortest free path of a
-            # coarse joint-space grid instead (tens of milliseconds, not seconds).
             t0 = time.perf_counter()
-            paths = seed_paths(problem, self.config.rescue, 1)
             own: dict[str, float] = {}
-            rescue = None
-            if paths:
-                seed = path_guess(problem, paths[0], self.param.N, self.config.rescue)
-                rescue = self._candidate(problem, seed, "project" if mode == "raw" else mode, own)
+            rescue, source = None, "rescue"
+            if mode == "raw":
+                # The prediction as it is seldom passes (its torques are not exact): the
+                # network's paths planned in `project` mode first (milliseconds).
+                rescue = self._best_candidate(
+                    problem, self._hypotheses(problem, heads), "project", own
+                )
                 iterations += rescue.iterations
                 tried += rescue.tried
+                source = rescue.source
+            if rescue is None or not rescue.passed:
+                # The network's path goes the wrong way round: try the shortest free path
+                # of a coarse joint-space grid instead (tens of milliseconds, not seconds).
+                paths = seed_paths(problem, self.config.rescue, 1)
+                if paths:
+                    seed = path_guess(problem, paths[0], self.param.N, self.config.rescue)
+                    rescued_mode = "project" if mode == "raw" else mode
+                    rescue = self._candidate(problem, seed, rescued_mode, own)
+                    iterations += rescue.iterations
+                    tried += rescue.tried
+                    source = "rescue"
             stages["rescue_s"] = time.perf_counter() - t0
             if rescue is not None and rescue.passed:
                 record = PlanRecord(
@@ -411,7 +424,7 @@ class Planner:
                     rejected,
                     own,
                     rescue.refine_rejected,
-                    source="rescue",
+                    source=source,
                     hypotheses=first.hypotheses,
                 )
                 return _planned(rescue, record, iterations)

@@ -12,9 +12,10 @@ from dataclasses import asdict, dataclass, field
 
 from armtraj.check.fastcheck import FastReport
 
-#: Who gave the planner's answer: its first candidate, the rescue candidate from a grid path,
-#: the infeasibility certificate, the exact fallback, or nobody (a failed candidate with the
-#: fallback switched off).
+#: Who gave the planner's answer: its first candidate, the rescue candidate (from a grid
+#: path; in raw mode first the network's paths planned in project mode), the infeasibility
+#: certificate, the exact fallback, or nobody (a failed candidate with the fallback switched
+#: off).
 ANSWERED_BY = ("candidate", "rescue", "certificate", "fallback", "none")
 
 
