@@ -307,7 +307,7 @@ def main() -> None:
     print("|---|---|" + "---|" * len(MODES))
     for row in paper:
         cells = " | ".join(
-            f"{row[m]['gap_pct']:+.2f} ({row[m]['source'] or row[m]['answered_by']})"
+            f"{row[m]['gap_pct']:+.2f} ({_who(row[m])})"
             f"{'' if row[m]['verified'] else ' not verified'}"
             for m in MODES
         )
@@ -321,6 +321,14 @@ def main() -> None:
             "paper": paper,
         }
         write_json(args.json, {**summary, "solvable": len(solvable)})
+
+
+def _who(answer: dict) -> str:
+    """Who answered and from which hypothesis: "network:1+optimised", "rescue: straight"."""
+    by, source = answer["answered_by"], answer["source"]
+    if by == "candidate" or source == by:
+        return source or by
+    return f"{by}: {source}" if source else by
 
 
 def paper_cases(planner: Planner, starts: int) -> list[dict]:
