@@ -571,8 +571,10 @@ class Planner:
     ) -> tuple[BSpline, Timing | None]:
         """An optimised path cleared, and its timing (None where it is ``start`` or the
         clearing could not take it out of a circle)."""
+        if optimised is start:
+            return start, None  # nothing lower found: already cleared and timed
         cleared = self._cleared(problem, optimised)
-        if optimised is start or self._cuts_a_circle(problem, cleared):
+        if self._cuts_a_circle(problem, cleared):
             return cleared, None
         return cleared, self._retimer(problem).timing(problem, cleared)
 
