@@ -458,3 +458,43 @@ def test_raw_mode_rescues_its_failed_prediction_with_the_networks_paths_projecte
     assert traj.plan.answered_by == "rescue" and traj.plan.rejected.method == "raw"
     assert traj.plan.source.startswith("network:"), traj.plan.source
     assert traj.t_f < 1.02 * 0.3277, traj.t_f
+
+
+def test_where_no_way_keeps_the_clearance_the_planner_gives_way_and_says_so():
+    """Benchmark task 142 of hera-reach seed 0: its first circle lies beyond link 1's reach
+    by 1.8 mm, less than the 5 mm clearance, across a band of shoulder angles between start
+    and goal, so no path keeps the clearance. Every hypothesis fails and the rescue's grid
+    finds no way; with the clearance given way the network's paths plan and pass, before the
+    exact solver (whose 4-start optimum, 5.3 s, keeps 5 mm only at its knots and jumps the
+    band between two of them). The answer keeps the smaller clearance at its knots and
+    says so."""
+    from armtraj.ocp.seeds import grid_path
+
+    problem = Problem.from_dict(
+        {
+            "schema": "armtraj.problem/1",
+            "arm": "hera",
+            "start": [2.356, 0.0],
+            "goal": [1.3134289177713467, 0.1018148947225157],
+            "circles": [
+                [-0.07000520818318147, 0.15296568128673216, 0.036410565416701374],
+                [0.13052767565612, 0.017171342289049752, 0.03854509067575455],
+                [-0.1003924691596294, 0.03736961141772251, 0.018210563849259856],
+            ],
+            "body": "hera",
+        }
+    )
+    config = PlannerConfig()
+    assert grid_path(problem, config.rescue) is None
+    traj = Planner(None, config).plan(problem, "project")
+    assert traj.status == "ok" and verify(problem, traj).feasible
+    kept = traj.plan.clearance
+    assert traj.plan.answered_by == "rescue" and traj.plan.rejected is not None
+    assert kept is not None and kept < problem.clearance
+    assert f"gave way to {1e3 * kept:g} mm" in traj.message
+    assert traj.to_dict()["clearance_kept"] == kept
+    gaps = circle_gaps(problem.arm, traj.q, problem.circles_array)
+    assert kept - MARGIN_SLACK <= gaps.min() < problem.clearance - MARGIN_SLACK
+    assert traj.t_f < 2.0  # not stretched to jump the band between two knots
+    with pytest.raises(ValueError, match="give_way"):
+        PlannerConfig(give_way=(1.0,))

@@ -153,6 +153,16 @@ class JointGrid:
         return path[::-1]
 
 
+def grid_path(problem: Problem, cfg: SeedConfig) -> np.ndarray | None:
+    """The grid's shortest polyline from start to goal through cells that keep the clearance
+    (None: the grid has no such way)."""
+    start, goal = np.asarray(problem.start), np.asarray(problem.goal)
+    grid = JointGrid(problem, cfg)
+    src, dst = grid.nearest_free(start), grid.nearest_free(goal)
+    cells = None if src is None or dst is None else grid.shortest(src, dst)
+    return None if cells is None else np.concatenate([[start], grid.points[cells], [goal]])
+
+
 def seed_paths(problem: Problem, cfg: SeedConfig, limit: int) -> list[np.ndarray]:
     """Up to ``limit`` distinct joint-space polylines from start to goal, best first."""
     start, goal = np.asarray(problem.start), np.asarray(problem.goal)

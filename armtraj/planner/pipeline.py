@@ -55,7 +55,7 @@ from armtraj.check.fastcheck import FastChecker, FastReport
 from armtraj.geometry import circle_gaps, keeps_clearance
 from armtraj.ocp.exact import solve
 from armtraj.ocp.homotopy import same_mode, signature
-from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
+from armtraj.ocp.seeds import SeedConfig, grid_path, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.ocp.transcription import MinTimeOCP, solve_body_lazily
 from armtraj.planner.path import (
@@ -112,6 +112,11 @@ class PlannerConfig:
     #: before falling back, plan once more from the shortest path on this joint-space grid
     #: (None: never)
     rescue: SeedConfig | None = SeedConfig(cells_2link=31)
+    #: where the rescue's grid has no way that keeps the task's clearance (the planner's
+    #: margin; the check proves the true geometry), the task is planned again with the
+    #: clearance given way to these fractions of it in turn, and the answer says what it
+    #: kept (`PlanRecord.clearance`); () never gives way: the exact solver decides
+    give_way: tuple[float, ...] = (0.5, 0.25, 0.1, 0.0)
     #: network heads planned as hypotheses, best-scored first (None: every head of the model)
     heads: int | None = None
     #: the straight joint-space line as one more hypothesis where it is free: the optimum of
@@ -166,6 +171,8 @@ class PlannerConfig:
             raise ValueError("PlannerConfig: projections and refine_modes must be at least 1")
         if self.margin_rounds < 0 or self.margin_samples < 2:
             raise ValueError("PlannerConfig: margin_rounds >= 0, margin_samples >= 2")
+        if not all(0.0 <= f < 1.0 for f in self.give_way):
+            raise ValueError("PlannerConfig.give_way: fractions of the clearance in [0, 1)")
         if not 1.0 <= self.project_stretch < 1.2:
             raise ValueError("PlannerConfig.project_stretch: must be in [1, 1.2)")
 
@@ -392,7 +399,8 @@ class Planner:
         if self.config.rescue is not None:
             t0 = time.perf_counter()
             own: dict[str, float] = {}
-            rescue, source = None, "rescue"
+            rescue, source, clearance = None, "rescue", None
+            rescued_mode = "project" if mode == "raw" else mode
             if mode == "raw":
                 # The prediction as it is seldom passes (its torques are not exact): the
                 # network's paths planned in `project` mode first (milliseconds).
@@ -408,11 +416,17 @@ class Planner:
                 paths = seed_paths(problem, self.config.rescue, 1)
                 if paths:
                     seed = path_guess(problem, paths[0], self.param.N, self.config.rescue)
-                    rescued_mode = "project" if mode == "raw" else mode
                     rescue = self._candidate(problem, seed, rescued_mode, own)
                     iterations += rescue.iterations
                     tried += rescue.tried
                     source = "rescue"
+            if (rescue is None or not rescue.passed) and self.config.give_way:
+                given = self._given_way(problem, heads, rescued_mode, own)
+                if given is not None:
+                    rescue, clearance = given
+                    iterations += rescue.iterations
+                    tried += rescue.tried
+                    source = rescue.source
             stages["rescue_s"] = time.perf_counter() - t0
             if rescue is not None and rescue.passed:
                 record = PlanRecord(
@@ -426,6 +440,7 @@ class Planner:
                     rescue.refine_rejected,
                     source=source,
                     hypotheses=first.hypotheses,
+                    clearance=clearance,
                 )
                 return _planned(rescue, record, iterations)
         t0 = time.perf_counter()
@@ -445,6 +460,33 @@ class Planner:
             solve_time_s=record.total_s,
             plan=record,
         )
+
+    def _given_way(
+        self, problem: Problem, heads: list[Guess], mode: str, stages: dict[str, float]
+    ) -> tuple[_Candidate, float] | None:
+        """Where no way of the rescue's grid keeps the task's clearance, the best candidate
+        that passes with the clearance given way (the largest of `give_way`'s fractions
+        whose grid has a way: the network's paths and the grid's planned again), and the
+        clearance it keeps at its knots. None where the grid has a way that keeps it (the
+        exact solver's to find), or no fraction gives a candidate that passes."""
+        cfg = self.config.rescue or SeedConfig()
+        if grid_path(problem, cfg) is not None:
+            return None
+        for fraction in self.config.give_way:
+            relaxed = replace(problem, clearance=fraction * problem.clearance)
+            if relaxed.clearance >= problem.clearance:
+                continue  # nothing given (a task without clearance)
+            way = grid_path(relaxed, cfg)
+            if way is None:
+                continue
+            guess = path_guess(relaxed, way, self.param.N, cfg)
+            grid = Hypothesis("grid", fit_path(guess, self.config.path), guess)
+            found = self._best_candidate(
+                relaxed, self._hypotheses(relaxed, heads) + [grid], mode, stages
+            )
+            if found.passed:
+                return found, relaxed.clearance
+        return None
 
     def _candidate(
         self, problem: Problem, guess: Guess, mode: str, stages: dict[str, float]
@@ -970,6 +1012,11 @@ def _planned(cand: _Candidate, record: PlanRecord, iterations: int | None = None
         message = f"{cand.trajectory.method}: nothing to check ({cand.trajectory.message})"
     else:
         message = f"{cand.trajectory.method}: the fast check rejects it: {cand.report.reason}"
+    if passed and record.clearance is not None:
+        message += (
+            f"; the clearance gave way to {1e3 * record.clearance:g} mm at the knots: no way "
+            "of the rescue's joint-space grid keeps the task's"
+        )
     return replace(
         cand.trajectory,
         status="ok" if passed else "failed",

@@ -3,7 +3,8 @@
 A planned `Trajectory` carries one `PlanRecord` in its ``plan`` field. In the trajectory file
 it is written under the keys earlier versions used (``stages``, ``check``, ``fallback``,
 ``rescued``, ``rejected``), plus ``answered_by``, ``candidates``, ``hypotheses``, ``source``
-and ``refine_rejected``.
+``refine_rejected`` and, where the planner gave way on the task's clearance,
+``clearance_kept``.
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ class PlanRecord:
     #: answered)
     source: str | None = None
     hypotheses: int = 0  #: hypotheses (paths) retimed before the first projection
+    #: the clearance (m) the answer keeps at its knots where the planner gave way (no way of
+    #: the rescue's grid keeps the task's; `PlannerConfig.give_way`); None: the task's
+    clearance: float | None = None
 
     def __post_init__(self) -> None:
         if self.answered_by not in ANSWERED_BY:
@@ -84,6 +88,8 @@ class PlanRecord:
             d["rejected"] = rejected
         if self.refine_rejected is not None:
             d["refine_rejected"] = self.refine_rejected
+        if self.clearance is not None:
+            d["clearance_kept"] = self.clearance
         return d
 
 
