@@ -172,7 +172,7 @@ def test_plan_cli(run, tmp_path):
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
     assert (tmp_path / "t.json").exists() and (tmp_path / "f.png").exists()
-    assert out["feasible"] is True and out["status"] == "ok"
+    assert out["feasible"] is True and out["status"] == "ok" and out["clearance_kept"] is None
     saved = json.loads((tmp_path / "t.json").read_text())
     assert saved["status"] == "ok" and saved["verify"]["feasible"] is True
     assert saved["answered_by"] == out["answered_by"] and "stages" in saved

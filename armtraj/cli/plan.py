@@ -75,6 +75,7 @@ def _plan(args: argparse.Namespace) -> int:
             "feasible": is_feasible(report, traj),
             "answered_by": record.answered_by if record else None,
             "fallback": record.fallback if record else None,
+            "clearance_kept": record.clearance if record else None,  # where it gave way
             "stages_ms": {k: round(v * 1e3, 2) for k, v in record.stages.items()} if record else {},
         }
     )
