@@ -17,6 +17,8 @@ from armtraj.planner.pipeline import Planner, PlannerConfig
 from armtraj.planner.retime import Retimer
 from armtraj.problem import Problem
 
+#: the exact 8-start optima of the paper's cases (s), as `bench/bench_planner.py` finds them
+PAPER_OPTIMA = {1: 0.2285, 2: 0.3575, 3: 0.3277, 4: 0.3193}
 FREE = {"schema": "armtraj.problem/1", "arm": "hera", "start": [2.356, 0.0], "goal": [1.5, 0.4]}
 
 
@@ -98,21 +100,21 @@ def test_no_evaluations_leave_the_path_as_it_is():
         PathOptConfig(evaluations=-1)
 
 
-@pytest.mark.parametrize("case, within", [(3, 0.02), (4, 0.01)])
-def test_paper_cases_plan_near_the_optimum_in_project_mode(case, within):
-    """Without the optimiser the network's paths planned cases 3 and 4 at +3.2% and +4.9%
-    over the exact 8-start optimum (0.3277 s and 0.3193 s); with it, the answer comes from
-    an optimised path and is verified: case 4 within 1%, case 3 within 2% (+1.3%: the
-    optimiser's grid and penalty are not the retiming's, and its path, cleared, retimes
-    0.4% slower than after ten evaluations)."""
-    exact = {3: 0.3277, 4: 0.3193}[case]
+@pytest.mark.parametrize("case", [1, 2, 3, 4])
+def test_paper_cases_plan_within_one_percent_of_the_optimum_in_project_mode(case):
+    """Without the optimiser the network's paths planned cases 2-4 at +5.1%, +3.2% and
+    +4.9% over the exact 8-start optimum; with it, the answer comes from an optimised path,
+    verified and within 1% (case 1 is the straight line, optimal already). Its timing's
+    grid is the retiming's: on half of it case 3 came out at +1.3%."""
+    exact = PAPER_OPTIMA[case]
     problem = load_case(case)
     traj = Planner(None, PlannerConfig(fallback=False)).plan(problem, "project")
     assert traj.status == "ok" and verify(problem, traj).feasible
-    assert traj.t_f < (1 + within) * exact, traj.t_f
-    assert traj.plan.source.endswith("+optimised")
-    before = Planner(None, PlannerConfig(fallback=False, optimise_paths=0)).plan(problem, "project")
-    assert not before.plan.source.endswith("+optimised") and before.t_f > traj.t_f
+    assert traj.t_f < 1.01 * exact, traj.t_f
+    if case > 1:
+        assert traj.plan.source.endswith("+optimised")
+        before = Planner(None, PlannerConfig(fallback=False, optimise_paths=0))
+        assert before.plan(problem, "project").t_f > traj.t_f
 
 
 def test_near_a_stretched_arm_the_last_iterate_that_kept_the_clearance_is_planned():
@@ -120,7 +122,8 @@ def test_near_a_stretched_arm_the_last_iterate_that_kept_the_clearance_is_planne
     the optimised paths a millimetre past the clearance, and the clearing can take that back
     only by bending the elbow 0.1-0.2 rad (the gap is quadratic in it there), slower than
     the start. The optimiser also returns its lowest iterate that kept the clearance at its
-    samples, and the planner plans that: +4% over the exact optimum instead of +13%."""
+    samples, and the planner times that one too (with the last iterates alone case 2 came
+    out at +13% over the exact optimum); the answer is within 1% of it."""
     problem = load_case(2)
     planner = Planner(None, PlannerConfig(fallback=False))
     optimiser = planner._path_optimiser(problem)
@@ -135,4 +138,4 @@ def test_near_a_stretched_arm_the_last_iterate_that_kept_the_clearance_is_planne
     assert past and all(past)
     traj = planner.plan(problem, "project")
     assert traj.status == "ok" and verify(problem, traj).feasible
-    assert traj.t_f < 1.05 * 0.3575 and traj.plan.source.endswith("+optimised"), traj.t_f
+    assert traj.t_f < 1.01 * PAPER_OPTIMA[2] and traj.plan.source.endswith("+optimised"), traj.t_f

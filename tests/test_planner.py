@@ -451,13 +451,13 @@ def test_raw_mode_rescues_its_failed_prediction_with_the_networks_paths_projecte
     """The prediction as it is fails the check (its torques are not exact); the rescue plans
     the network's paths in `project` mode before the joint-space grid's path. Paper case 3:
     the grid's path goes the long way round (+98% over the exact optimum); the network's
-    paths, projected, come within 2%."""
+    paths, projected, come within 1%."""
     problem = load_case(3)
     traj = Planner(None).plan(problem, mode="raw")
     assert traj.status == "ok" and verify(problem, traj).feasible
     assert traj.plan.answered_by == "rescue" and traj.plan.rejected.method == "raw"
     assert traj.plan.source.startswith("network:"), traj.plan.source
-    assert traj.t_f < 1.02 * 0.3277, traj.t_f
+    assert traj.t_f < 1.01 * 0.3277, traj.t_f
 
 
 def test_where_no_way_keeps_the_clearance_the_planner_gives_way_and_says_so():

@@ -54,7 +54,10 @@ class PathOptConfig:
     #: earlier at a stationary point, a line search that finds nothing lower or a small
     #: gain): 10 left the benchmark's worst task at +6.5%, 20 at +3.2%
     evaluations: int = 20
-    grid: int = 50  #: intervals of the timing's grid, equally spaced in the spline parameter
+    #: intervals of the timing's grid, equally spaced in the spline parameter: the retiming's
+    #: (`RetimeConfig.grid`); on 50, paper case 3's optimised path retimed slower than the
+    #: optimiser saw it, +1.3% over the optimum against +0.65%
+    grid: int = 100
     samples: int = 64  #: path samples the clearance and joint-limit penalty looks at
     body_points: int = 5  #: points per link checked against the body at each sample
     penalty: float = 3e3  #: s per m^2 of clearance (or rad^2 of joint limit) short
