@@ -15,7 +15,7 @@ from armtraj.check.verifier import verify
 from armtraj.cli.app import main
 from armtraj.ocp.exact import solve
 from armtraj.ocp.polish import polish
-from armtraj.ocp.seeds import SeedConfig, path_guess, seed_paths
+from armtraj.ocp.seeds import SeedConfig, grid_path, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.ocp.transcription import (
     keeps_body_clearance,
@@ -188,6 +188,29 @@ def test_cli_solve_time_budget(tmp_path, capsys):
     assert "--time-budget" in capsys.readouterr().err
     assert main(["solve", problem, "-o", str(out), "--time-budget", "60"]) == 0
     assert '"status": "ok"' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("arm", ["hera", "planar3"])
+def test_the_grid_path_keeps_the_clearance_at_its_nodes_or_there_is_none(arm, walled):
+    """`grid_path`: start, the grid's free cells, goal; None where the grid has no way (a
+    wall of circles, or a clearance no way keeps), which is when the planner gives way."""
+    from armtraj.geometry import pose_clearance
+
+    start = [2.356, 0.0] if arm == "hera" else [2.356, 0.0, 0.0]
+    goal = [0.8, 0.3] if arm == "hera" else [0.8, 0.3, -0.3]
+    problem = Problem.from_dict(
+        {"schema": "armtraj.problem/1", "arm": arm, "start": start, "goal": goal,
+         "circles": [[0.15, 0.12, 0.03]], "body": "hera"}
+    )  # fmt: skip
+    cfg = SeedConfig(cells_2link=31, cells_3link=11)
+    way = grid_path(problem, cfg)
+    assert way is not None
+    np.testing.assert_array_equal(way[0], start)
+    np.testing.assert_array_equal(way[-1], goal)
+    gaps = pose_clearance(problem.arm, way[1:-1], problem.circles_array, problem.body)
+    assert gaps.min() >= problem.clearance
+    assert grid_path(Problem.from_dict(walled), cfg) is None
+    assert grid_path(replace(problem, clearance=0.5), cfg) is None  # no way keeps 0.5 m
 
 
 def test_seeds_keep_to_the_tool_speed_limit(case1):
