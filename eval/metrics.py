@@ -143,13 +143,16 @@ def answer_source(doc: dict) -> str | None:
     """Who answered, from a trajectory file's JSON object; None if it is no planner answer.
 
     A candidate's answer names the hypothesis it came from where the file says
-    (``candidate:network:0``, ``candidate:straight``, ...)."""
+    (``candidate:network:0``, ``candidate:straight``, ...); a rescue planned with the
+    clearance given way is ``rescue:clearance given way``."""
     if not isinstance(doc, dict):
         return None
     if doc.get("answered_by") is not None:
         who = str(doc["answered_by"])
         if who == "candidate" and doc.get("source"):
             return f"candidate:{doc['source']}"
+        if who == "rescue" and doc.get("clearance_kept") is not None:
+            return "rescue:clearance given way"
         return who
     if "fallback" not in doc:
         return None  # not written by the planner (another method, a crash's failure)

@@ -549,7 +549,9 @@ def _sources_section(out: Path, rows: Sequence[dict], methods: Sequence[str]) ->
         Block(
             "p",
             "The planner answers with its first candidate, the rescue candidate (planned from "
-            "a grid path), the infeasibility certificate or the exact fallback.",
+            "a grid path; `rescue:clearance given way` where no way of that grid keeps the "
+            "task's clearance and the answer keeps less, its file's `clearance_kept`), the "
+            "infeasibility certificate or the exact fallback.",
         ),
         *tables,
     ]

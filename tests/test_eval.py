@@ -436,6 +436,8 @@ def test_tail_and_answer_sources_from_synthetic_rows(tmp_path):
     assert SOURCES == ANSWERED_BY
     old = {"fallback": False, "method": "refined"}
     assert answer_source({**old, "answered_by": "rescue"}) == "rescue"
+    given = {**old, "answered_by": "rescue", "clearance_kept": 0.0005}
+    assert answer_source(given) == "rescue:clearance given way"
     won = {**old, "answered_by": "candidate", "source": "straight"}
     assert answer_source(won) == "candidate:straight"
     assert answer_source(old) == "candidate"
