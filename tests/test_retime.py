@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from armtraj.arm import Arm, hera_arm
+from armtraj.arm import Arm, hera_arm, planar3_arm
 from armtraj.geometry import (
     Body,
     body_gaps,
@@ -31,17 +31,8 @@ def case1():
 
 
 def arm_of(links: int) -> Arm:
-    """HERA's arm, or a 3-link arm of its size."""
-    if links == 2:
-        return hera_arm()
-    return Arm(
-        lengths=(0.13, 0.132, 0.1),
-        com=(0.0, 0.064, 0.05),
-        inertia=(0.0013, 0.0013, 0.001),
-        mass=(0.17, 0.29, 0.2),
-        torque_limit=(10.0, 10.0, 5.0),
-        velocity_limit=(4.0, 3.0, 3.0),
-    )
+    """HERA's arm, or the 3-link preset of its size."""
+    return hera_arm() if links == 2 else planar3_arm()
 
 
 def _guess(traj) -> Guess:
