@@ -20,6 +20,8 @@ from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.ocp.transcription import (
     keeps_body_clearance,
     ocp_for,
+    resolve_with_body,
+    sank_into_body,
     solve_body_lazily,
     time_bound,
 )
@@ -283,6 +285,13 @@ def test_the_body_rows_are_added_where_the_relaxed_answer_cuts_the_clearance():
     assert answer.trajectory.status == "ok" and keeps_body_clearance(problem, answer)
     # both solves are counted
     assert answer.trajectory.iterations > relaxed.trajectory.iterations
+    # the two solves one at a time: the first answer, which sank, and the second from it
+    built, first = solve_body_lazily(ocp_for, problem, guess, resolve=False)
+    assert built.structure.body is None and sank_into_body(problem, built, first)
+    assert first.trajectory.t_f == pytest.approx(relaxed.trajectory.t_f, rel=1e-9)
+    built, again = resolve_with_body(ocp_for, problem, first)
+    assert built.structure.body is not None and not sank_into_body(problem, built, again)
+    assert again.trajectory.t_f == pytest.approx(answer.trajectory.t_f, rel=1e-9)
     traj = solve(problem)
     assert traj.status == "ok" and verify(problem, traj).feasible
     assert traj.t_f == pytest.approx(answer.trajectory.t_f, rel=1e-6)

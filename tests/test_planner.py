@@ -498,3 +498,34 @@ def test_where_no_way_keeps_the_clearance_the_planner_gives_way_and_says_so():
     assert traj.t_f < 2.0  # not stretched to jump the band between two knots
     with pytest.raises(ValueError, match="give_way"):
         PlannerConfig(give_way=(1.0,))
+
+
+def test_a_refinement_that_sank_into_the_body_is_projected_out_of_it(monkeypatch):
+    """Benchmark task 162 of hera-reach seed 0: IPOPT's refinement without the body's rows
+    sinks into the body's clearance. Its path, planned as a `project` hypothesis, comes within
+    `OUT_OF_BODY_WITHIN` of that answer's t_f, and the refinement ends there, without the
+    second solve from inside the body (69 iterations of small steps). Where it does not
+    come that close, the body's rows are solved for as before."""
+    import armtraj.planner.pipeline as pipeline
+
+    problem = get_distribution("hera-reach").samples(0, 163)[162]
+    resolved = []
+    resolve = pipeline.resolve_with_body
+    monkeypatch.setattr(
+        pipeline, "resolve_with_body", lambda *a, **k: resolved.append(1) or resolve(*a, **k)
+    )
+    planner = Planner(None, PlannerConfig(fallback=False))
+    projected = planner.plan(problem, "refine")
+    assert projected.status == "ok" and verify(problem, projected).feasible
+    assert "projected out of the body" in projected.message and not resolved
+    assert body_gaps(problem.arm, projected.q, problem.body).min() >= (
+        problem.clearance - MARGIN_SLACK
+    )
+    assert projected.t_f <= pipeline.OUT_OF_BODY_WITHIN * solve(problem).t_f
+
+    # never that close: the rows are solved for, and the faster answer that passes is kept
+    monkeypatch.setattr(pipeline, "OUT_OF_BODY_WITHIN", 1.0)
+    solved = planner.plan(problem, "refine")
+    assert resolved == [1]
+    assert solved.status == "ok" and verify(problem, solved).feasible
+    assert solved.t_f <= projected.t_f

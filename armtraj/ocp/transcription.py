@@ -541,6 +541,7 @@ def solve_body_lazily(
     guess: Guess,
     *,
     lazy: bool = True,
+    resolve: bool = True,
     **solve: Any,
 ) -> tuple[MinTimeOCP, OCPSolution]:
     """`MinTimeOCP.solve` for a task with a body, its rows added only where they are needed.
@@ -554,16 +555,41 @@ def solve_body_lazily(
     them, warm from that answer. Returns the OCP that gave the answer (its repairs must use
     the same rows) and the answer, whose iterations and time count both solves. ``ocp_of``
     gives the built OCP of a structure; ``lazy=False`` solves with every row at once
-    (`OCPConfig.lazy_body`); ``solve`` goes to `MinTimeOCP.solve`."""
+    (`OCPConfig.lazy_body`); ``resolve=False`` returns the first answer even where it cuts
+    the body's clearance (`sank_into_body`; `resolve_with_body` goes on from it);
+    ``solve`` goes to `MinTimeOCP.solve`."""
     structure = Structure.of(problem)
     if problem.body is None or not lazy:
         ocp = ocp_of(structure)
         return ocp, ocp.solve(problem, guess, **solve)
     relaxed = ocp_of(replace(structure, body=None))
     first = relaxed.solve(problem, guess, **solve)
-    if first.trajectory.status != "ok" or keeps_body_clearance(problem, first):
+    if not resolve or not sank_into_body(problem, relaxed, first):
         return relaxed, first
-    ocp = ocp_of(structure)
+    return resolve_with_body(ocp_of, problem, first, **solve)
+
+
+def sank_into_body(problem: Problem, ocp: MinTimeOCP, solution: OCPSolution) -> bool:
+    """Whether ``solution``, solved by ``ocp`` without the body's rows, is an answer that
+    cuts the body's clearance at a collocation node (the task has a body)."""
+    return (
+        problem.body is not None
+        and ocp.structure.body is None
+        and solution.trajectory.status == "ok"
+        and not keeps_body_clearance(problem, solution)
+    )
+
+
+def resolve_with_body(
+    ocp_of: Callable[[Structure], MinTimeOCP],
+    problem: Problem,
+    first: OCPSolution,
+    **solve: Any,
+) -> tuple[MinTimeOCP, OCPSolution]:
+    """`solve_body_lazily`'s second solve: the task with its body's rows, warm from the
+    answer ``first`` without them, which sank into the body; its iterations and time count
+    both solves."""
+    ocp = ocp_of(Structure.of(problem))
     start = replace(first.warm_guess(), nodes=first.nodes)
     again = ocp.solve(problem, start, **solve)
     spent = first.trajectory.solve_time_s + again.trajectory.solve_time_s

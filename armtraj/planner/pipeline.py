@@ -21,6 +21,10 @@
    **refine** warm-starts the exact OCP (a solver built once per structure and reused) from
    that projection and runs at most ``refine_iterations`` IPOPT iterations; an iterate whose
    speed bulges over its limit between nodes is stretched and projected like a candidate.
+   IPOPT first solves without the body's rows (`solve_body_lazily`); where that answer sinks
+   into the body's clearance, its path is planned as a ``project`` hypothesis, and kept
+   where it comes within `OUT_OF_BODY_WITHIN` of the sunk answer's t_f; only otherwise
+   does IPOPT solve again, with the rows, from inside the body (tens of small steps).
 3. **check**: the fast checker (`armtraj.check.fastcheck`), stricter than the reference
    verifier, and the task's clearance at the knots (the margin the planner keeps, kept where
    the exact OCP keeps it, up to `MARGIN_SLACK`).
@@ -57,7 +61,13 @@ from armtraj.ocp.exact import solve
 from armtraj.ocp.homotopy import same_mode, signature
 from armtraj.ocp.seeds import SeedConfig, grid_path, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
-from armtraj.ocp.transcription import MinTimeOCP, solve_body_lazily
+from armtraj.ocp.transcription import (
+    MinTimeOCP,
+    OCPSolution,
+    resolve_with_body,
+    sank_into_body,
+    solve_body_lazily,
+)
 from armtraj.planner.path import (
     PathConfig,
     clear_path,
@@ -694,9 +704,17 @@ class Planner:
         # Circles far from the path cannot become active in a few iterations: refine without
         # them (a smaller NLP); the check sees them all.
         near = _near_circles(problem, projected.q, self.config.prune_distance)
-        _, solution = solve_body_lazily(self._ocp, near, projected, lazy=self.ocp_config.lazy_body)
-        refined = replace(solution.trajectory, method="refined")
+        lazy = self.ocp_config.lazy_body
+        ocp, solution = solve_body_lazily(self._ocp, near, projected, lazy=lazy, resolve=False)
         stages["refine_s"] = stages.get("refine_s", 0.0) + time.perf_counter() - t0
+        if sank_into_body(near, ocp, solution):
+            close, found = self._out_of_body(problem, solution, found, stages)
+            if close:
+                return found
+            t0 = time.perf_counter()
+            ocp, solution = resolve_with_body(self._ocp, near, solution)
+            stages["refine_s"] += time.perf_counter() - t0
+        refined = replace(solution.trajectory, method="refined")
         refined_report = self._timed_check(problem, refined, stages)
         if refined_report is not None and refined_report.reason == "speed":
             # IPOPT holds the speed limits at the collocation nodes, and between them the
@@ -725,6 +743,40 @@ class Planner:
         if refined_report is not None and not refined_report.feasible:
             why = f"{refined.message}; the check rejects it: {refined_report.reason}"
         return replace(found, iterations=refined.iterations, tried=tried, refine_rejected=why)
+
+    def _out_of_body(
+        self, problem: Problem, sunk: OCPSolution, found: _Candidate, stages: dict[str, float]
+    ) -> tuple[bool, _Candidate]:
+        """Where IPOPT's answer without the body's rows sank into the body's clearance, its
+        path planned as a `project` hypothesis (cleared, optimised with the body in the
+        penalty, retimed, projected, checked). Returns whether that passed within
+        `OUT_OF_BODY_WITHIN` of the sunk answer's t_f (the refinement ends there; otherwise
+        the body's rows are solved for, `resolve_with_body`), and the faster of it and
+        ``found`` where it passed (``found`` otherwise).
+
+        Within that factor it is about as close to the optimum with the body's rows, which
+        can only slow the sunk answer down (the knots keep the clearance either way). IPOPT's
+        second solve starts inside the body and takes 20-70 iterations of small steps: on the
+        benchmark it was 18 of the 170 refinements and most of refine's slow tail."""
+        t = sunk.trajectory
+        guess = Guess(t.t_f, t.q, t.qd, t.tau)
+        hypothesis = Hypothesis("refined", fit_path(guess, self.config.path), guess)
+        planned = self._best_candidate(problem, [hypothesis], "project", stages)
+        if not planned.passed:
+            return False, found
+        close = planned.trajectory.t_f <= OUT_OF_BODY_WITHIN * t.t_f
+        tried = found.tried + planned.tried
+        if found.passed and found.trajectory.t_f <= planned.trajectory.t_f:
+            why = "its answer without the body's rows cut the body's clearance"
+            return close, replace(found, iterations=t.iterations, tried=tried, refine_rejected=why)
+        message = (
+            f"{t.message}, without the body's rows: it cut the body's clearance, and its "
+            "path was projected out of the body"
+        )
+        refined = replace(planned.trajectory, method="refined", message=message)
+        return close, replace(
+            found, trajectory=refined, report=planned.report, iterations=t.iterations, tried=tried
+        )
 
     def _project_keeping_margin(
         self, problem: Problem, path: BSpline, retimed: Guess, stages: dict[str, float]
@@ -953,6 +1005,12 @@ SUSPECT = 1.05
 #: within this factor of the winner's projection (paper case 2: projections 1% apart,
 #: their refinements 7%)
 REFINE_WORTH = 1.1
+
+#: Refine mode: where IPOPT's answer without the body's rows sank into the body, its path
+#: projected out of the body is kept within this factor of its t_f (on the benchmark: 9 of the
+#: 18 such tasks, at most +0.25% over the exact optimum; the other 9 came out 0.5-3% slower
+#: and are solved again with the rows)
+OUT_OF_BODY_WITHIN = 1.003
 
 #: How far (m) under the task's clearance a candidate's knots may come: the clearing's own
 #: tolerance (it leaves a path within 0.5 mm of the clearance as it is).
