@@ -521,7 +521,8 @@ def test_a_refinement_that_sank_into_the_body_is_projected_out_of_it(monkeypatch
     assert body_gaps(problem.arm, projected.q, problem.body).min() >= (
         problem.clearance - MARGIN_SLACK
     )
-    assert projected.t_f <= pipeline.OUT_OF_BODY_WITHIN * solve(problem).t_f
+    # the exact 4-start optimum of the benchmark's reference (`armtraj eval --starts 4`)
+    assert projected.t_f <= pipeline.OUT_OF_BODY_WITHIN * 1.148482
 
     # never that close: the rows are solved for, and the faster answer that passes is kept
     monkeypatch.setattr(pipeline, "OUT_OF_BODY_WITHIN", 1.0)
