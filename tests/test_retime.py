@@ -277,3 +277,29 @@ def test_the_clearings_compiled_circle_gaps_are_numpys(links):
     expected_gaps, expected_grad = circle_gaps_with_gradient(arm, q, circles)
     np.testing.assert_allclose(gaps, expected_gaps, atol=1e-14)
     np.testing.assert_allclose(grad, expected_grad, atol=1e-12)
+
+
+@pytest.mark.parametrize("joints", [2, 3])
+def test_the_backward_steps_elimination_is_the_points_linear_program(joints):
+    """Fourier-Motzkin over the torque rows and the transition gives the LP's largest x (and
+    fails exactly where the LP has no point), including joints whose torque has no u."""
+    from scipy.optimize import linprog
+
+    from armtraj.planner.retime import _backward_step
+
+    step_fn, rng = _backward_step(joints), np.random.default_rng(7)
+    for trial in range(60):
+        a = rng.normal(size=joints) * rng.choice([0.05, 1.0])
+        if trial % 5 == 0:
+            a[rng.integers(joints)] = 0.0  # a joint whose torque does not depend on u
+        b, c = rng.normal(size=joints), rng.normal(size=joints) * 2
+        tau_hi = rng.uniform(0.5, 4.0, size=joints)
+        K, x_max, step = rng.uniform(0.0, 20.0), rng.uniform(1.0, 30.0), 0.02
+        top, fail = (float(v) for v in step_fn(K, a, b, c, x_max, step, tau_hi))
+        # variables (u, x): torque rows, 0 <= x + 2 step u <= K, 0 <= x <= x_max
+        rows = np.vstack([np.c_[a, b], np.c_[-a, -b], [[2 * step, 1.0]], [[-2 * step, -1.0]]])
+        limits = np.concatenate([tau_hi - c, tau_hi + c, [K, 0.0]])
+        lp = linprog([0.0, -1.0], rows, limits, bounds=[(None, None), (0.0, x_max)])
+        assert bool(fail) == (lp.status == 2), trial
+        if lp.status == 0:
+            assert top == pytest.approx(lp.x[1], rel=1e-7, abs=1e-9), trial
