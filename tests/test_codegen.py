@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import time
 
 import casadi as ca
 import numpy as np
@@ -153,3 +154,18 @@ def test_an_nlp_over_the_size_cap_is_left_to_the_vm(cache, monkeypatch):
     codegen._build_nlp(source, library, "cc")  # in this process: the cap patched
     assert not library.exists() and not source.exists()
     assert "over NLP_MAX_C_BYTES" in library.with_suffix(".failed").read_text()
+
+
+def test_an_ocp_without_the_deadline_callback_takes_the_same_iterates(cache, monkeypatch):
+    monkeypatch.setenv("ARMTRAJ_CODEGEN", "kernels")  # the VM: no NLP build to wait for
+    from armtraj.ocp.structure import OCPConfig
+    from armtraj.ocp.transcription import MinTimeOCP
+
+    ocp, problem, guess, _ = _small_ocp()
+    plain = MinTimeOCP(ocp.structure, OCPConfig(N=6), stoppable=False)
+    with_callback, without = ocp.solve(problem, guess), plain.solve(problem, guess)
+    assert with_callback.trajectory.status == without.trajectory.status == "ok"
+    assert with_callback.trajectory.iterations == without.trajectory.iterations
+    assert with_callback.trajectory.t_f == without.trajectory.t_f
+    with pytest.raises(ValueError, match="stoppable"):
+        plain.solve(problem, guess, deadline=time.perf_counter() + 1.0)

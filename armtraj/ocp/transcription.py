@@ -137,9 +137,20 @@ class OCPSolution:
 
 
 class MinTimeOCP:
-    """The NLP for one structure, with an IPOPT solver built once and reused per task."""
+    """The NLP for one structure, with an IPOPT solver built once and reused per task.
 
-    def __init__(self, structure: Structure, config: OCPConfig | None = None, **ipopt: object):
+    ``stoppable``: whether `solve` takes a wall-clock ``deadline`` (IPOPT's iteration callback,
+    a Python call per iteration: 80 us of a warm refinement's 2 ms iterations; the planner's
+    refinements are capped by iterations instead). ``ipopt``: IPOPT's options."""
+
+    def __init__(
+        self,
+        structure: Structure,
+        config: OCPConfig | None = None,
+        *,
+        stoppable: bool = True,
+        **ipopt: object,
+    ):
         self.structure = structure
         self.config = config or OCPConfig()
         arm = structure.arm
@@ -248,8 +259,9 @@ class MinTimeOCP:
         self.n_w = w.numel()
         self.n_g = sum(size for _, size in self._g_kinds)
         self._n_theta = TH.numel()
-        self._deadline = _Deadline(self.n_w, self.n_g, nlp["p"].numel())
-        opts["iteration_callback"] = self._deadline
+        self._deadline = _Deadline(self.n_w, self.n_g, nlp["p"].numel()) if stoppable else None
+        if self._deadline is not None:
+            opts["iteration_callback"] = self._deadline
         self._nlp, self._solver_options = nlp, opts
         self._compiled_solver: ca.Function | None = None
 
@@ -468,9 +480,12 @@ class MinTimeOCP:
             args["lam_x0"] = guess.lam_x
         if guess.lam_g is not None and len(guess.lam_g) == self.n_g:
             args["lam_g0"] = guess.lam_g
+        if deadline is not None and self._deadline is None:
+            raise ValueError("MinTimeOCP.solve: a deadline needs an OCP built stoppable=True")
         solver = self.solver  # one solver for the call and its stats
         started = time.perf_counter()
-        self._deadline.deadline = deadline
+        if self._deadline is not None:
+            self._deadline.deadline = deadline
         try:
             sol = solver(**args)
         except RuntimeError as err:  # evaluation errors (NaN) end as a recorded failure
@@ -483,7 +498,8 @@ class MinTimeOCP:
             )
             return OCPSolution(failure)
         finally:
-            self._deadline.deadline = None
+            if self._deadline is not None:
+                self._deadline.deadline = None
         elapsed = time.perf_counter() - started
         stats = solver.stats()
         ret = stats.get("return_status", "unknown")

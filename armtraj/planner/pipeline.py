@@ -219,8 +219,13 @@ class Planner:
     # -- building blocks, cached per structure ---------------------------------------------
     def _ocp(self, structure: Structure) -> MinTimeOCP:
         if structure not in self._ocps:
+            # capped by iterations, not a deadline: without IPOPT's iteration callback
             self._ocps[structure] = MinTimeOCP(
-                structure, self.ocp_config, max_iter=self.config.refine_iterations, **REFINE_IPOPT
+                structure,
+                self.ocp_config,
+                stoppable=False,
+                max_iter=self.config.refine_iterations,
+                **REFINE_IPOPT,
             )
         return self._ocps[structure]
 
