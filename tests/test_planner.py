@@ -530,3 +530,24 @@ def test_a_refinement_that_sank_into_the_body_is_projected_out_of_it(monkeypatch
     assert resolved == [1]
     assert solved.status == "ok" and verify(problem, solved).feasible
     assert solved.t_f <= projected.t_f
+
+
+def test_refine_mode_leaves_a_projection_that_failed_the_check_unrefined(monkeypatch):
+    """Benchmark task 22 of hera-reach seed 0 has no solution (the certificate proves it):
+    no candidate passes the check, and IPOPT from the most promising one would run into its
+    iteration cap (300 ms). The failed candidate goes on to the fallback chain unrefined."""
+    import armtraj.planner.pipeline as pipeline
+
+    refined = []
+    refine = pipeline.Planner._refined
+    monkeypatch.setattr(
+        pipeline.Planner, "_refined", lambda *a, **k: refined.append(1) or refine(*a, **k)
+    )
+    problem = get_distribution("hera-reach").samples(0, 23)[22]
+    planner = Planner(None, PlannerConfig(fallback=False, rescue=None, give_way=()))
+    failed = planner.plan(problem, "refine")
+    assert failed.status != "ok" and failed.plan.answered_by == "none"
+    assert not refined and "refine_s" not in failed.plan.stages
+    proved = Planner(None, PlannerConfig(rescue=None, give_way=())).plan(problem, "refine")
+    assert proved.status == "infeasible" and proved.plan.answered_by == "certificate"
+    assert not refined
