@@ -534,7 +534,7 @@ def test_a_refinement_that_sank_into_the_body_is_projected_out_of_it(monkeypatch
 
 def test_refine_mode_leaves_a_projection_that_failed_the_check_unrefined(monkeypatch):
     """Benchmark task 22 of hera-reach seed 0 has no solution (the certificate proves it):
-    no candidate passes the check, and IPOPT from the most promising one would run into its
+    no candidate passes the check, and IPOPT from the most promising one would fail at its
     iteration cap (300 ms). The failed candidate goes on to the fallback chain unrefined."""
     import armtraj.planner.pipeline as pipeline
 

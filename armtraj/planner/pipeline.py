@@ -577,9 +577,9 @@ class Planner:
         projected, found = best or first
         found = replace(found, tried=len(done))
         if mode != "refine" or best is None:
-            # None passed: IPOPT from a projection that fails the check ran into its
-            # iteration cap on all 29 such refinements of the benchmark (300 ms each) and
-            # answered none; the certificate, the rescue and the fallback follow
+            # None passed: IPOPT from a projection that fails the check failed on all 29
+            # such refinements of the benchmark (27 at its iteration cap, 250-510 ms each);
+            # the certificate, the rescue and the fallback follow
             return found
         refined = self._refined(problem, projected, found, stages)
         predicted = [h.guess.t_f for h in hypotheses if h.source.startswith("network")]
