@@ -20,8 +20,8 @@
    the fastest that passed (`WORTH_PROJECTING`).
    **refine** warm-starts the exact OCP (a solver built once per structure and reused) from
    that projection, where it passed the check, and runs at most ``refine_iterations`` IPOPT
-   iterations; an iterate whose
-   speed bulges over its limit between nodes is stretched and projected like a candidate.
+   iterations; an iterate whose speed bulges over its limit between nodes is stretched and
+   projected like a candidate.
    IPOPT first solves without the body's rows (`solve_body_lazily`); where that answer sinks
    into the body's clearance, its path is planned as a ``project`` hypothesis, and kept
    where it comes within `OUT_OF_BODY_WITHIN` of the sunk answer's t_f; only otherwise
