@@ -18,6 +18,7 @@ from armtraj.models.checkpoint import load_model, save_model
 from armtraj.ocp.exact import solve
 from armtraj.paper import load_case
 from armtraj.planner.pipeline import MARGIN_SLACK, Planner, PlannerConfig, shipped_model_path
+from armtraj.planner.retime import speed_bound
 from armtraj.problem import Problem
 from armtraj.train.loop import TrainConfig, train
 from armtraj.trajectory import Trajectory
@@ -279,7 +280,8 @@ def test_every_head_and_the_free_line_are_hypotheses_and_the_record_names_the_wi
             if own[k].shape == v.shape:
                 own[k].copy_(v)
     model = LoadedModel(net, shipped.param, {})
-    planner = Planner(model, PlannerConfig(fallback=False))
+    # every hypothesis planned, not only up to one near the speed bound
+    planner = Planner(model, PlannerConfig(fallback=False, speed_bound_room=None))
     free = Problem.from_dict(
         {"schema": "armtraj.problem/1", "arm": "hera", "start": [2.356, 0.0], "goal": [1.5, 0.4]}
     )
@@ -293,6 +295,10 @@ def test_every_head_and_the_free_line_are_hypotheses_and_the_record_names_the_wi
     assert saved["source"] == traj.plan.source and saved["hypotheses"] == 4
     if traj.status == "ok":
         assert verify(free, traj).feasible
+    # the line first, and none timed after one near the speed bound (network:0 here)
+    bounded = Planner(model, PlannerConfig(fallback=False)).plan(free, "project")
+    assert bounded.plan.hypotheses == 2 and bounded.plan.source == "network:0"
+    assert bounded.t_f <= traj.t_f * (1 + PlannerConfig.speed_bound_room)
     # one head, no line: one hypothesis, as before
     single = Planner(model, PlannerConfig(fallback=False, heads=1, straight=False))
     assert [h.source for h in single._hypotheses(free, single.predict_heads([free])[0])] == [
@@ -302,6 +308,40 @@ def test_every_head_and_the_free_line_are_hypotheses_and_the_record_names_the_wi
     blocked = replace(free, circles=((-0.113, 0.235, 0.02),))
     hyps = planner._hypotheses(blocked, planner.predict_heads([blocked])[0])
     assert [h.source for h in hyps] == ["network:0", "network:1", "network:2"]
+
+
+def test_the_speed_bound_is_below_the_exact_optimum_and_ends_the_search_near_it():
+    """A task limited by speed alone: the exact optimum sits just above `speed_bound` (the
+    OCP's speed back-off), `project` stops at the first path timed near it and optimises
+    none, `refine` squeezes its projection to the optimum without IPOPT, and where that
+    path's projection fails the check every hypothesis is planned."""
+    problem = get_distribution("hera-reach").samples(0, 1)[0]  # one circle, far from the line
+    bound = speed_bound(problem, 50)
+    exact = solve(problem, starts=1)
+    assert exact.status == "ok" and bound <= exact.t_f <= 1.001 * bound
+    planner = Planner(None, PlannerConfig(fallback=False))
+    traj = planner.plan(problem, "project")
+    assert traj.status == "ok" and verify(problem, traj).feasible
+    assert traj.plan.hypotheses == 1 and "optimise_s" not in traj.plan.stages
+    assert traj.t_f <= 1.005 * exact.t_f
+    # refine takes the projection's speed margin back, to the exact optimum, without IPOPT
+    refined = planner.plan(problem, "refine")
+    assert refined.status == "ok" and verify(problem, refined).feasible
+    assert refined.iterations == 0 and "squeezed to the speed bound" in refined.message
+    assert refined.t_f <= (1 + 5e-4) * exact.t_f and refined.t_f < traj.t_f
+
+    checks, reports = planner._timed_check, []
+
+    def first_fails(problem, cand, stages):  # as if the first projection missed the goal
+        reports.append(checks(problem, cand, stages))
+        if len(reports) > 1:
+            return reports[-1]
+        return replace(reports[-1], feasible=False, reason="goal")
+
+    planner._timed_check = first_fails
+    again = planner.plan(problem, "project")
+    assert again.status == "ok" and again.plan.hypotheses > 1
+    assert again.plan.candidates >= 2 and verify(problem, again).feasible
 
 
 @pytest.mark.parametrize("mode", ["project", "refine"])

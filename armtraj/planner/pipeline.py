@@ -9,7 +9,10 @@
    network head, the straight joint-space line where it is free, optionally the shortest
    paths of a joint-space grid. Each path is fitted with a smooth spline, bent out of the
    circles it cuts (`armtraj.planner.path`) and retimed time-optimally within the torque,
-   speed and tool-speed limits (`armtraj.planner.retime`); a path the clearing cannot take
+   speed and tool-speed limits (`armtraj.planner.retime`), the straight line first; one
+   timed within ``speed_bound_room`` of the task's speed bound (`speed_bound`: most tasks
+   are limited by speed alone) ends the search, since no path is faster by more than that,
+   and where its projection fails, every hypothesis is planned. A path the clearing cannot take
    out of a circle goes through it and is dropped (the grid's shortest path planned in its
    place where it promised to be faster, ``replace_uncleared``); then, in order of retimed t_f,
    made dynamically exact by a Gauss-Newton projection (minimum-norm steps onto the
@@ -18,8 +21,11 @@
    the task's clearance is cleared again, farther out, and projected again
    (``margin_rounds``); the next hypothesis is projected while it could still be faster than
    the fastest that passed (`WORTH_PROJECTING`).
-   **refine** warm-starts the exact OCP (a solver built once per structure and reused) from
-   that projection, where it passed the check, and runs at most ``refine_iterations`` IPOPT
+   **refine** starts from that projection, where it passed the check. Near the speed bound
+   it first *squeezes* it: the same motion run faster, its speed margin taken back, projected
+   and checked; that is the answer where it comes within `SQUEEZED_WITHIN` of the bound (the
+   optimum of a task limited by speed alone). Otherwise it warm-starts the exact OCP (a
+   solver built once per structure and reused) and runs at most ``refine_iterations`` IPOPT
    iterations; an iterate whose speed bulges over its limit between nodes is stretched and
    projected like a candidate.
    IPOPT first solves without the body's rows (`solve_body_lazily`); where that answer sinks
@@ -80,7 +86,7 @@ from armtraj.planner.path import (
 from armtraj.planner.pathopt import PathOptConfig, PathOptimiser
 from armtraj.planner.projection import Projector, stretched
 from armtraj.planner.result import PlanRecord, Rejected
-from armtraj.planner.retime import RetimeConfig, Retimer, Timing
+from armtraj.planner.retime import RetimeConfig, Retimer, Timing, speed_bound
 from armtraj.problem import Problem
 from armtraj.trajectory import Guess, Trajectory
 
@@ -148,6 +154,11 @@ class PlannerConfig:
     pathopt: PathOptConfig = PathOptConfig()  #: the path optimiser's objective and budget
     #: hypotheses projected and checked at most, in order of their retimed t_f
     projections: int = 3
+    #: a hypothesis retimed within this fraction of the task's speed bound (`speed_bound`)
+    #: ends the search: no path is faster by more, so the hypotheses after it (the straight
+    #: line first) are not timed and no path is optimised; where its projection fails the
+    #: check, every hypothesis is planned (None: always every one)
+    speed_bound_room: float | None = 0.003
     #: refine mode: local optima (modes) refined at most, the winner's and the next
     #: hypotheses' in other modes (a refinement cannot leave its start's mode)
     refine_modes: int = 2
@@ -178,6 +189,8 @@ class PlannerConfig:
             raise ValueError("PlannerConfig: heads must be positive (or None), grid_paths >= 0")
         if self.optimise_paths < 0:
             raise ValueError("PlannerConfig.optimise_paths: must be >= 0")
+        if self.speed_bound_room is not None and not self.speed_bound_room >= 0:
+            raise ValueError("PlannerConfig.speed_bound_room: must be >= 0 (or None)")
         if self.projections < 1 or self.refine_modes < 1:
             raise ValueError("PlannerConfig: projections and refine_modes must be at least 1")
         if self.margin_rounds < 0 or self.margin_samples < 2:
@@ -520,16 +533,25 @@ class Planner:
         hypotheses: list[Hypothesis],
         mode: str,
         stages: dict[str, float],
+        *,
+        bounded: bool = True,
     ) -> _Candidate:
         """The mode's candidate from several hypotheses: each path fitted, cleared and
-        retimed; then, in order of retimed t_f, projected and checked (at most
-        ``projections``) while the next could be faster than the fastest that passed; in
-        refine mode the winner, where one passed, is refined, and so are the next in other
-        modes (`_refined_other_modes`)."""
+        retimed (the straight line first, and none after one timed near the speed bound,
+        `speed_bound_room`, while ``bounded``); then, in order of retimed t_f, projected and
+        checked (at most ``projections``) while the next could be faster than the fastest
+        that passed; in refine mode the winner, where one passed, is refined, and so are the
+        next in other modes (`_refined_other_modes`)."""
         t0 = time.perf_counter()
         retimer = self._retimer(problem)
+        room = self.config.speed_bound_room
+        near = -math.inf
+        if bounded and room is not None:
+            near = (1 + room) * speed_bound(problem, self.param.N)
         timed, through = [], []
-        for h in hypotheses:
+        # the straight line first: where it is free it is most often as fast as any
+        ordered = sorted(hypotheses, key=lambda h: h.source != "straight")
+        for h in ordered:
             path = self._cleared(problem, h.path)
             item = (retimer.timing(problem, path), path, h)
             # a path the clearing left as it was clears every circle at its samples
@@ -538,6 +560,11 @@ class Planner:
                 self.config.replace_uncleared and moved and self._cuts_a_circle(problem, path)
             )
             (through if uncleared else timed).append(item)
+            if not uncleared and item[0] is not None and item[0].t_f <= near:
+                break  # no path is faster by more than the room
+        else:
+            bounded = False  # none near the bound
+        untimed = len(hypotheses) - len(timed) - len(through)
         if through and self.config.rescue is not None:
             # A path the clearing could not take out of a circle goes through it: no such
             # way exists, and its projection would fail. Where it promised to be faster
@@ -547,12 +574,13 @@ class Planner:
                 for h in self._grid_hypotheses(problem, 1):
                     path = self._cleared(problem, h.path)
                     timed.append((retimer.timing(problem, path), path, h))
+        retimed = len(timed) + len(through)
         timed = timed or through  # nothing else to plan: the network's own, as they are
         # The retimed t_f is what the projection keeps (up to its speed stretch): the order
         # of the final t_f. A path with no timing within the limits goes last, unretimed.
         timed.sort(key=lambda item: math.inf if item[0] is None else item[0].t_f)
         stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
-        if mode == "project":  # refine's IPOPT moves the path itself, and further
+        if mode == "project" and not bounded:  # refine's IPOPT moves the path itself
             timed = self._with_optimised_paths(problem, timed, stages)
         first: tuple[Guess, _Candidate] | None = None
         best: tuple[Guess, _Candidate] | None = None
@@ -565,15 +593,17 @@ class Planner:
                 break  # a passed candidate is about as fast as this path can become
             if timing is None and hyp.guess is None:
                 continue  # a path without a timing and no guess to project instead
-            projected, found = done[place] = self._projected(
-                problem, timed[place], len(hypotheses), stages
-            )
+            projected, found = done[place] = self._projected(problem, timed[place], retimed, stages)
             first = first or (projected, found)
             # Keeping the margin can slow a path down past the next one's retimed t_f: the
             # next is tried too, and the fastest that passes wins.
             if found.passed and (best is None or found.trajectory.t_f < best[1].trajectory.t_f):
                 best, winner = (projected, found), place
         assert first is not None
+        if best is None and untimed:
+            # the path near the speed bound failed the check: every hypothesis planned
+            again = self._best_candidate(problem, hypotheses, mode, stages, bounded=False)
+            return replace(again, tried=again.tried + len(done))
         # none passed: go on from the most promising hypothesis
         projected, found = best or first
         found = replace(found, tried=len(done))
@@ -582,13 +612,14 @@ class Planner:
             # such refinements of the benchmark (27 at its iteration cap, 250-510 ms each);
             # the certificate, the rescue and the fallback follow
             return found
+        squeezed = self._squeezed(problem, projected, found, stages)
+        if squeezed is not None:
+            return squeezed  # at the speed bound: nothing for IPOPT to find
         refined = self._refined(problem, projected, found, stages)
         predicted = [h.guess.t_f for h in hypotheses if h.source.startswith("network")]
         if refined.trajectory.t_f <= SUSPECT * min(predicted, default=math.inf):
             return refined  # as fast as the network expected an optimum to be
-        return self._refined_other_modes(
-            problem, timed, done, winner, refined, len(hypotheses), stages
-        )
+        return self._refined_other_modes(problem, timed, done, winner, refined, retimed, stages)
 
     def _with_optimised_paths(
         self, problem: Problem, timed: list[tuple], stages: dict[str, float]
@@ -710,6 +741,47 @@ class Planner:
             if other.passed and (not best.passed or other.trajectory.t_f < best.trajectory.t_f):
                 best = other
         return replace(best, tried=tried, iterations=iterations)
+
+    def _squeezed(
+        self, problem: Problem, projected: Guess, found: _Candidate, stages: dict[str, float]
+    ) -> _Candidate | None:
+        """Refine mode: a projection that passed near the speed bound run faster, to the
+        optimum of a task limited by speed alone, without IPOPT; None where that does not
+        come within `SQUEEZED_WITHIN` of the bound (IPOPT refines it then).
+
+        The projection keeps its knots' speeds 0.1% under the limits and stretches t_f by
+        0.1% more; the squeeze scales time so that the fastest interior knot (the ends'
+        intervals gather and shed the speed, and bulge a little) comes to `SQUEEZE_SPEED`
+        of its limit, projects and checks that; where the check finds the speed over, it
+        does the same with every knot. The answer's t_f is then the bound's, up to the OCP's
+        speed back-off, which it keeps too."""
+        room = self.config.speed_bound_room
+        bound = speed_bound(problem, self.param.N)
+        if room is None or found.trajectory.t_f > (1 + room) * bound:
+            return None  # not limited by speed alone: the squeeze cannot reach the bound
+        vmax = np.asarray(problem.arm.velocity_limit)
+        projector = self._projector(problem)
+        tried = found.tried
+        for knots in (slice(2, -2), slice(None)):
+            ratio = float(np.max(np.abs(projected.qd[knots]) / vmax))
+            if ratio >= SQUEEZE_SPEED:
+                return None  # no margin to take back
+            t0 = time.perf_counter()
+            guess, residual = projector.project(
+                problem, projected, ratio / SQUEEZE_SPEED, self.config.project_iterations
+            )
+            stages["project_s"] = stages.get("project_s", 0.0) + time.perf_counter() - t0
+            if residual > 1e-8:
+                return None  # a torque clipped at its limit: not limited by speed alone
+            cand = replace(_trajectory(guess, "refined"), message=SQUEEZED)
+            report = self._timed_check(problem, cand, stages)
+            tried += 1
+            within = guess.t_f <= (1 + self.ocp_config.speed_backoff + SQUEEZED_WITHIN) * bound
+            if _passed(report) and within:
+                return replace(found, trajectory=cand, report=report, tried=tried)
+            if report is None or report.reason != "speed":
+                return None
+        return None
 
     def _refined(
         self, problem: Problem, projected: Guess, found: _Candidate, stages: dict[str, float]
@@ -999,6 +1071,18 @@ SPEED_ROOM = 1 - 1e-3
 #: time, leaves about 2% of torque everywhere)
 TORQUE_STEP = 0.98
 
+#: Refine mode: a squeezed projection's fastest knot comes to this fraction of its speed
+#: limit (the exact OCP holds 1 - 2e-4 at its nodes; the check proves it in between)
+SQUEEZE_SPEED = 1 - 3e-4
+
+#: What a squeezed answer says it is
+SQUEEZED = "the projection squeezed to the speed bound, without IPOPT"
+
+#: Refine mode: a squeezed projection is the answer where its t_f is within this fraction
+#: of the speed bound, beyond the OCP's speed back-off: within it of the exact optimum,
+#: which is no faster than that (the refine target's median gap, 0.05%)
+SQUEEZED_WITHIN = 5e-4
+
 #: An optimised path whose cleared timing is this factor slower than the optimiser's own
 #: estimate of its timing was moved far by the clearing: its last iterate that kept the
 #: clearance is timed too (paper case 2, a circle just beyond the stretched arm's reach)
@@ -1081,7 +1165,9 @@ def _planned(cand: _Candidate, record: PlanRecord, iterations: int | None = None
     passed = cand.passed
     if passed:
         message = f"{cand.trajectory.method}: passed the fast check"
-        if cand.trajectory.method == "refined":  # say which iterate was accepted
+        if cand.trajectory.message == SQUEEZED:
+            message = f"refined: {SQUEEZED}, passed the fast check"
+        elif cand.trajectory.method == "refined":  # say which iterate was accepted
             message = f"refined: IPOPT's iterate ({cand.trajectory.message}) passed the fast check"
     elif cand.report is None:
         message = f"{cand.trajectory.method}: nothing to check ({cand.trajectory.message})"

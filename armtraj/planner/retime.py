@@ -49,6 +49,22 @@ class RetimeConfig:
             raise ValueError("RetimeConfig: margins must be in [0, 0.5)")
 
 
+def speed_bound(problem, intervals: int) -> float:
+    """The t_f below which no trajectory of the task on ``intervals`` uniform intervals of
+    constant torque comes: each joint travels ``|goal - start|`` no faster than its speed
+    limit, from rest to rest, and on such a grid its speed grows about linearly over the
+    first interval and falls over the last, half an interval at full speed lost in each.
+
+    Not a proof (a joint's speed may grow faster than linearly within an interval), but the
+    exact optima meet it from above: of the 4-start optima of hera-reach seed 0 (170 solved)
+    and seed 3 (92), none is below it, 106 and 57 are within 0.03% (the OCP's own speed
+    back-off: these tasks are limited by speed alone)."""
+    travel = np.abs(np.subtract(problem.goal, problem.start)) / np.asarray(
+        problem.arm.velocity_limit
+    )
+    return float(travel.max()) * intervals / (intervals - 1)
+
+
 class Retimer:
     """Retiming for one arm; its path-dynamics function is built once and reused."""
 
