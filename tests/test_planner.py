@@ -11,13 +11,23 @@ import pytest
 import torch
 from conftest import run_cli
 
+from armtraj.arm import joint_positions_np
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.geometry import body_gaps, circle_gaps, pose_clearance
 from armtraj.models.checkpoint import load_model, save_model
 from armtraj.ocp.exact import solve
+from armtraj.ocp.structure import OCPConfig
 from armtraj.paper import load_case
-from armtraj.planner.pipeline import MARGIN_SLACK, Planner, PlannerConfig, shipped_model_path
+from armtraj.planner.pipeline import (
+    AT_BOUND,
+    MARGIN_SLACK,
+    SQUEEZE_SPEED,
+    Planner,
+    PlannerConfig,
+    _line_is_free,
+    shipped_model_path,
+)
 from armtraj.planner.retime import speed_bound
 from armtraj.problem import Problem
 from armtraj.train.loop import TrainConfig, train
@@ -115,8 +125,10 @@ def test_each_mode_returns_a_checked_trajectory(run, mode):
     planner = Planner(run, PlannerConfig(fallback_starts=2))
     for problem in _tasks(31, 3):
         traj = planner.plan(problem, mode=mode)
-        assert set(traj.plan.stages) >= {"predict_s", "check_s"}
         record = traj.plan
+        # every plan is checked; only the line at the speed bound needs no prediction
+        assert "check_s" in record.stages
+        assert "predict_s" in record.stages or AT_BOUND in traj.message
         # Who may answer in each mode: its own candidate (raw's rescue is projected), the
         # exact fallback, or the certificate (a proof, status infeasible).
         allowed = {"raw": {"raw", "projected"}, "project": {"projected"}}.get(
@@ -281,7 +293,8 @@ def test_every_head_and_the_free_line_are_hypotheses_and_the_record_names_the_wi
                 own[k].copy_(v)
     model = LoadedModel(net, shipped.param, {})
     # every hypothesis planned, not only up to one near the speed bound
-    planner = Planner(model, PlannerConfig(fallback=False, speed_bound_room=None))
+    search = {"fallback": False, "straight_at_bound": False}
+    planner = Planner(model, PlannerConfig(**search, speed_bound_room=None))
     free = Problem.from_dict(
         {"schema": "armtraj.problem/1", "arm": "hera", "start": [2.356, 0.0], "goal": [1.5, 0.4]}
     )
@@ -296,7 +309,7 @@ def test_every_head_and_the_free_line_are_hypotheses_and_the_record_names_the_wi
     if traj.status == "ok":
         assert verify(free, traj).feasible
     # the line first, and none timed after one near the speed bound (network:0 here)
-    bounded = Planner(model, PlannerConfig(fallback=False)).plan(free, "project")
+    bounded = Planner(model, PlannerConfig(**search)).plan(free, "project")
     assert bounded.plan.hypotheses == 2 and bounded.plan.source == "network:0"
     assert bounded.t_f <= traj.t_f * (1 + PlannerConfig.speed_bound_room)
     # one head, no line: one hypothesis, as before
@@ -312,14 +325,15 @@ def test_every_head_and_the_free_line_are_hypotheses_and_the_record_names_the_wi
 
 def test_the_speed_bound_is_below_the_exact_optimum_and_ends_the_search_near_it():
     """A task limited by speed alone: the exact optimum sits just above `speed_bound` (the
-    OCP's speed back-off), `project` stops at the first path timed near it and optimises
-    none, `refine` squeezes its projection to the optimum without IPOPT, and where that
-    path's projection fails the check every hypothesis is planned."""
+    OCP's speed back-off); without the line planned at the bound first, `project` stops at
+    the first path timed near it and optimises none, `refine` squeezes its projection to
+    the optimum without IPOPT, and where that path's projection fails the check every
+    hypothesis is planned."""
     problem = get_distribution("hera-reach").samples(0, 1)[0]  # one circle, far from the line
     bound = speed_bound(problem, 50)
     exact = solve(problem, starts=1)
     assert exact.status == "ok" and bound <= exact.t_f <= 1.001 * bound
-    planner = Planner(None, PlannerConfig(fallback=False))
+    planner = Planner(None, PlannerConfig(fallback=False, straight_at_bound=False))
     traj = planner.plan(problem, "project")
     assert traj.status == "ok" and verify(problem, traj).feasible
     assert traj.plan.hypotheses == 1 and "optimise_s" not in traj.plan.stages
@@ -591,3 +605,57 @@ def test_refine_mode_leaves_a_projection_that_failed_the_check_unrefined(monkeyp
     proved = Planner(None, PlannerConfig(rescue=None, give_way=())).plan(problem, "refine")
     assert proved.status == "infeasible" and proved.plan.answered_by == "certificate"
     assert not refined
+
+
+@pytest.mark.parametrize("mode", ["project", "refine"])
+def test_the_line_at_the_speed_bound_answers_before_the_network_is_asked(mode):
+    """Where the line is free and the task limited by speed alone, the line timed at the
+    speed bound is projected and checked before anything is predicted: within 0.05% of the
+    bound (and so of the exact optimum) in both modes, its knots within the speed it was
+    timed at, without IPOPT; where its check fails, the task is planned as without it."""
+    problem = get_distribution("hera-reach").samples(0, 1)[0]  # one circle, far from the line
+    bound = speed_bound(problem, 50)
+    planner = Planner(None, PlannerConfig(fallback=False))
+    traj = planner.plan(problem, mode)
+    assert traj.status == "ok" and verify(problem, traj).feasible
+    assert AT_BOUND in traj.message and traj.iterations == 0
+    assert traj.method == ("refined" if mode == "refine" else "projected")
+    assert traj.plan.source == "straight" and traj.plan.hypotheses == 1
+    assert "predict_s" not in traj.plan.stages and traj.plan.candidates == 1
+    assert bound < traj.t_f <= (1 + 5e-4) * bound
+    # its knots keep the exact OCP's back-off from the speed limits
+    knots = np.max(np.abs(traj.qd) / np.asarray(problem.arm.velocity_limit), axis=1)
+    assert SQUEEZE_SPEED - 1e-4 < knots.max() <= 1 - OCPConfig().speed_backoff
+    # the same task with a circle on the tool's way halfway along the line: the network is
+    # asked
+    halfway = (np.asarray(problem.start) + np.asarray(problem.goal)) / 2
+    x, y = joint_positions_np(problem.arm, halfway)[-1]
+    blocked = replace(problem, circles=problem.circles + ((float(x), float(y), 0.02),))
+    assert not _line_is_free(blocked)
+    other = planner.plan(blocked, mode)
+    assert AT_BOUND not in other.message and "predict_s" in other.plan.stages
+
+    checks = planner._timed_check
+
+    def fails_at_the_bound(problem, cand, stages):  # as if the line missed the goal
+        report = checks(problem, cand, stages)
+        if cand.message == AT_BOUND:
+            return replace(report, feasible=False, reason="goal")
+        return report
+
+    planner._timed_check = fails_at_the_bound
+    again = planner.plan(problem, mode)
+    assert again.status == "ok" and verify(problem, again).feasible
+    assert AT_BOUND not in again.message and "predict_s" in again.plan.stages
+    assert again.t_f <= 1.005 * bound
+
+
+def test_a_task_for_another_arm_is_refused_even_where_its_line_would_answer():
+    """The model is for 2-joint arms: a 3-joint task is bad input before anything is planned,
+    whether or not its straight line at the speed bound would pass without the network."""
+    from armtraj.arm import planar3_arm
+
+    task = Problem(planar3_arm(), (0.3, 0.2, -0.1), (0.5, -0.1, 0.2), body=None)
+    planner = Planner(None, PlannerConfig(fallback=False))
+    with pytest.raises(ValueError, match="the model is for 2-joint arms, the task has 3"):
+        planner.plan_batch([task], "project")

@@ -17,9 +17,12 @@ from armtraj.geometry import (
     hera_body,
 )
 from armtraj.ocp.exact import solve
+from armtraj.ocp.structure import OCPConfig, Structure
+from armtraj.ocp.transcription import MinTimeOCP
 from armtraj.paper import load_case
 from armtraj.planner.path import ArcPath, PathConfig, clear_path, fit_path, fit_paths, line_path
-from armtraj.planner.retime import RetimeConfig, Retimer
+from armtraj.planner.projection import Projector
+from armtraj.planner.retime import RetimeConfig, Retimer, speed_bound
 from armtraj.problem import Problem
 from armtraj.trajectory import Guess
 
@@ -303,3 +306,42 @@ def test_the_backward_steps_elimination_is_the_points_linear_program(joints):
         assert bool(fail) == (lp.status == 2), trial
         if lp.status == 0:
             assert top == pytest.approx(lp.x[1], rel=1e-7, abs=1e-9), trial
+
+
+@pytest.mark.parametrize("links", [2, 3])
+def test_the_line_timed_at_the_speed_bound_ramps_over_one_interval_at_each_end(links):
+    """`Retimer.speed_bound_guess`: rest to rest along the line, the slowest joint cruising
+    at the given fraction of its limit from the second knot to the second-last, t_f the
+    speed bound over that fraction; close to the collocation equations (under gravity too),
+    so that a projection hardly moves it; ``ends`` lowers the knots next to the ends, at a
+    cost in time of the distance it loses; and no such timing where the torque or the tool
+    speed cannot follow it."""
+    arm = replace(arm_of(links), gravity=9.81)
+    start = np.array([0.3, 0.2, -0.1][:links])
+    goal = np.array([0.5, -0.1, 0.2][:links])
+    problem = Problem(arm, tuple(start), tuple(goal), body=None)
+    retimer, N, speed = Retimer(arm), 50, 0.999
+    guess = retimer.speed_bound_guess(problem, N, 3, speed)
+    assert guess.t_f == pytest.approx(speed_bound(problem, N) / speed, rel=1e-12)
+    slowest = np.max(np.abs(guess.qd) / np.asarray(arm.velocity_limit), axis=1)
+    assert slowest[0] == slowest[-1] == 0.0
+    np.testing.assert_allclose(slowest[1:-1], speed, rtol=1e-12)
+    along = (guess.q - start) / (goal - start)  # the same fraction of the way for each joint
+    np.testing.assert_allclose(along, along[:, :1] * np.ones(links), atol=1e-12)
+    assert np.all(np.diff(along[:, 0]) > 0) and along[-1, 0] == pytest.approx(1.0)
+    ocp = MinTimeOCP(Structure.of(problem), OCPConfig(N=N))
+    projected, residual = Projector(ocp).project(problem, guess, 1.0, 8)
+    assert residual < 1e-10
+    np.testing.assert_allclose(projected.q, guess.q, atol=2e-3)
+    np.testing.assert_allclose(projected.tau, guess.tau, atol=0.02 * max(arm.torque_limit))
+    lowered = retimer.speed_bound_guess(problem, N, 3, speed, ends=(0.99, 0.98))
+    slower = np.max(np.abs(lowered.qd) / np.asarray(arm.velocity_limit), axis=1)
+    np.testing.assert_allclose(slower[[1, -2]], [0.99 * speed, 0.98 * speed], rtol=1e-12)
+    # each lowered knot loses (1 - f) of an interval's cruise distance: the cruise (N - 1
+    # intervals' distance) makes it up
+    lost = 0.01 + 0.02
+    assert lowered.t_f - guess.t_f == pytest.approx(guess.t_f * lost / (N - 1 - lost), rel=1e-9)
+    weak = replace(arm, torque_limit=tuple(0.01 * np.asarray(arm.torque_limit)))
+    assert Retimer(weak).speed_bound_guess(replace(problem, arm=weak), N, 3, speed) is None
+    gentle = replace(problem, tool_speed_limit=0.05)
+    assert retimer.speed_bound_guess(gentle, N, 3, speed) is None

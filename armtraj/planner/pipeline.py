@@ -2,6 +2,12 @@
 
 ``plan(problem, mode)``:
 
+0. **the line at the speed bound** (``project`` and ``refine``, `straight_at_bound`): where the
+   straight joint-space line is free, it is first timed at the task's speed bound
+   (`Retimer.speed_bound_guess`: speed gathered over the first interval, the slowest joint
+   cruising just under its limit, shed over the last; most tasks are limited by speed
+   alone), projected and checked. Where it passes, it is the answer in either mode, within
+   0.05% of the bound and so of the exact optimum; the network is not asked.
 1. **predict**: the network maps the task to trajectories on the OCP grid, one per head (one
    forward pass; heads ordered by the network's own score).
 2. **raw** returns the best-scored head's prediction as it is (its t_f and torques).
@@ -86,7 +92,12 @@ from armtraj.planner.path import (
 from armtraj.planner.pathopt import PathOptConfig, PathOptimiser
 from armtraj.planner.projection import Projector, stretched
 from armtraj.planner.result import PlanRecord, Rejected
-from armtraj.planner.retime import RetimeConfig, Retimer, Timing, speed_bound
+from armtraj.planner.retime import (
+    RetimeConfig,
+    Retimer,
+    Timing,
+    speed_bound,
+)
 from armtraj.problem import Problem
 from armtraj.trajectory import Guess, Trajectory
 
@@ -139,6 +150,10 @@ class PlannerConfig:
     #: the straight joint-space line as one more hypothesis where it is free: the optimum of
     #: most such tasks (speed-limited), at the cost of one retiming
     straight: bool = True
+    #: where that line is free, it is first planned timed at the speed bound, before the
+    #: network is asked (`Retimer.speed_bound_guess`: the optimum of a task limited by speed alone):
+    #: where it passes the check it is the answer, in either mode
+    straight_at_bound: bool = True
     #: shortest paths of the rescue's joint-space grid planned as hypotheses too (about 10 ms
     #: for the grid: off by default, the rescue uses it when every hypothesis fails)
     grid_paths: int = 0
@@ -291,10 +306,7 @@ class Planner:
         # slots are as many as the most circles of the batch. Beyond the trained count the
         # prediction extrapolates; the check, the certificate and the fallback judge it.
         C = max([self.model.net.cfg.max_circles] + [len(p.circles) for p in problems])
-        n = self.param.n
-        for p in problems:
-            if p.arm.n != n:
-                raise ValueError(f"the model is for {n}-joint arms, the task has {p.arm.n}")
+        self._check_arms(problems)
         start = np.array([p.start for p in problems])
         goal = np.array([p.goal for p in problems])
         circles = np.zeros((len(problems), C, 3))
@@ -321,6 +333,12 @@ class Planner:
             for i, p in enumerate(problems)
         ]
 
+    def _check_arms(self, problems: list[Problem]) -> None:
+        n = self.param.n
+        for p in problems:
+            if p.arm.n != n:
+                raise ValueError(f"the model is for {n}-joint arms, the task has {p.arm.n}")
+
     def plan(self, problem: Problem, mode: str = "refine") -> Trajectory:
         """Plan one task (see the module docstring for the stages)."""
         return self.plan_batch([problem], mode)[0]
@@ -329,20 +347,84 @@ class Planner:
         """Plan many tasks: one batched prediction, then each task's solve and check."""
         if mode not in MODES:
             raise ValueError(f"mode: one of {MODES}, got {mode!r}")
+        self._check_arms(problems)  # before any plan: a task the model is not for is no task
+        stages: list[dict[str, float]] = [{} for _ in problems]
+        planned: list[Trajectory | None] = [None] * len(problems)
+        free: list[bool | None] = [None] * len(problems)
+        if mode != "raw" and self.config.straight:
+            for i, p in enumerate(problems):
+                free[i], planned[i] = self._at_speed_bound(p, mode, stages[i])
+        rest = [i for i, t in enumerate(planned) if t is None]
         began = time.perf_counter()
-        heads = self.predict_heads(problems)
-        predict_each = (time.perf_counter() - began) / max(len(problems), 1)
-        return [
-            self._finish(p, h, mode, predict_each) for p, h in zip(problems, heads, strict=True)
-        ]
+        heads = self.predict_heads([problems[i] for i in rest]) if rest else []
+        predict_each = (time.perf_counter() - began) / max(len(rest), 1)
+        for i, h in zip(rest, heads, strict=True):
+            stages[i]["predict_s"] = predict_each
+            planned[i] = self._finish(problems[i], h, mode, stages[i], free[i])
+        return planned
 
-    def _hypotheses(self, problem: Problem, heads: list[Guess]) -> list[Hypothesis]:
-        """The paths to plan: the network's heads, the straight line, the grid's paths."""
+    def _at_speed_bound(
+        self, problem: Problem, mode: str, stages: dict[str, float]
+    ) -> tuple[bool, Trajectory | None]:
+        """Whether the straight line is free, and where it is (and ``straight_at_bound``),
+        the plan of the line timed at the speed bound (`Retimer.speed_bound_guess`), projected and
+        checked; None where no such timing exists or it fails the check.
+
+        Its projection overshoots the speed at the second-last (or second) knot, where the
+        dynamics over the last (first) interval are not those of a constant acceleration:
+        the ramp next to it is lowered by that excess and the line projected again (the
+        time it loses is the excess times a fiftieth of an interval). Such a plan is within
+        0.05% of the bound, below which no exact optimum of the benchmark lies: refine mode
+        has nothing for IPOPT to find."""
+        t0 = time.perf_counter()
+        free = _line_is_free(problem)
+        stages["hypotheses_s"] = time.perf_counter() - t0
+        if not (free and self.config.straight_at_bound):
+            return free, None
+        projector, retimer = self._projector(problem), self._retimer(problem)
+        N, M = self.param.N, projector.ocp.M
+        vmax = np.asarray(problem.arm.velocity_limit)
+        ends = np.ones(2)
+        for correction in range(2):
+            t0 = time.perf_counter()
+            guess = retimer.speed_bound_guess(problem, N, M, SQUEEZE_SPEED, tuple(ends))
+            stages["hypotheses_s"] += time.perf_counter() - t0
+            if guess is None:
+                return free, None  # not limited by the joints' speed alone
+            t0 = time.perf_counter()
+            projected, residual = projector.project(
+                problem, guess, 1.0, self.config.project_iterations
+            )
+            stages["project_s"] = stages.get("project_s", 0.0) + time.perf_counter() - t0
+            if residual > 1e-8:
+                return free, None  # a torque clipped at its limit
+            # the knots keep the exact OCP's back-off from the speed limits
+            speeds = np.max(np.abs(projected.qd) / vmax, axis=1)
+            if speeds.max() <= 1 - self.ocp_config.speed_backoff:
+                break
+            if correction == 1:
+                return free, None
+            ends = ends * np.minimum(1.0, SQUEEZE_SPEED / speeds[[1, -2]])
+        method = "refined" if mode == "refine" else "projected"
+        cand = replace(_trajectory(projected, method), message=AT_BOUND)
+        report = self._timed_check(problem, cand, stages)
+        if not _passed(report):
+            return free, None
+        record = PlanRecord(mode, "candidate", stages, 1, report, source="straight", hypotheses=1)
+        return free, _planned(_Candidate(cand, report, source="straight"), record)
+
+    def _hypotheses(
+        self, problem: Problem, heads: list[Guess], line_free: bool | None = None
+    ) -> list[Hypothesis]:
+        """The paths to plan: the network's heads, the straight line (where it is free:
+        ``line_free`` where known), the grid's paths."""
         guesses = [(f"network:{k}", g) for k, g in enumerate(heads)]
         paths = fit_paths([g for _, g in guesses], self.config.path)
         out = [Hypothesis(s, p, g) for (s, g), p in zip(guesses, paths, strict=True)]
         out += self._grid_hypotheses(problem, self.config.grid_paths)
-        if self.config.straight and _line_is_free(problem):
+        if line_free is None:
+            line_free = self.config.straight and _line_is_free(problem)
+        if self.config.straight and line_free:
             line = line_path(problem.start, problem.goal, self.config.path)
             out.append(Hypothesis("straight", line))
         return out
@@ -373,15 +455,20 @@ class Planner:
         return bool(circle_gaps(problem.arm, q, problem.circles_array).min() < 0.0)
 
     def _finish(
-        self, problem: Problem, heads: list[Guess], mode: str, predict_s: float
+        self,
+        problem: Problem,
+        heads: list[Guess],
+        mode: str,
+        stages: dict[str, float],
+        line_free: bool | None = None,
     ) -> Trajectory:
-        stages: dict[str, float] = {"predict_s": predict_s}
+        """Plan one task from its heads (``stages``: the times spent on it so far)."""
         if mode == "raw":
             first = self._candidate(problem, heads[0], mode, stages)
         else:
             t0 = time.perf_counter()
-            hypotheses = self._hypotheses(problem, heads)
-            stages["hypotheses_s"] = time.perf_counter() - t0
+            hypotheses = self._hypotheses(problem, heads, line_free)
+            stages["hypotheses_s"] = stages.get("hypotheses_s", 0.0) + time.perf_counter() - t0
             first = self._best_candidate(problem, hypotheses, mode, stages)
         tried = first.tried
         if first.passed or not self.config.fallback:
@@ -1078,6 +1165,9 @@ SQUEEZE_SPEED = 1 - 3e-4
 #: What a squeezed answer says it is
 SQUEEZED = "the projection squeezed to the speed bound, without IPOPT"
 
+#: What the straight line planned at the speed bound says it is (`Planner._at_speed_bound`)
+AT_BOUND = "the straight line timed at the speed bound"
+
 #: Refine mode: a squeezed projection is the answer where its t_f is within this fraction
 #: of the speed bound, beyond the OCP's speed back-off: within it of the exact optimum,
 #: which is no faster than that (the refine target's median gap, 0.05%)
@@ -1165,8 +1255,8 @@ def _planned(cand: _Candidate, record: PlanRecord, iterations: int | None = None
     passed = cand.passed
     if passed:
         message = f"{cand.trajectory.method}: passed the fast check"
-        if cand.trajectory.message == SQUEEZED:
-            message = f"refined: {SQUEEZED}, passed the fast check"
+        if cand.trajectory.message in (SQUEEZED, AT_BOUND):
+            message = f"{cand.trajectory.method}: {cand.trajectory.message}, passed the fast check"
         elif cand.trajectory.method == "refined":  # say which iterate was accepted
             message = f"refined: IPOPT's iterate ({cand.trajectory.message}) passed the fast check"
     elif cand.report is None:

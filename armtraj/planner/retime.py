@@ -98,6 +98,69 @@ class Retimer:
         timing = self.timing(problem, path, speed_scale, torque_scale)
         return None if timing is None else timing.sample(N)
 
+    def speed_bound_guess(
+        self,
+        problem,
+        intervals: int,
+        substeps: int,
+        speed: float,
+        ends: tuple[float, float] = (1.0, 1.0),
+    ) -> Guess | None:
+        """The straight joint-space line timed at the speed bound, on ``intervals`` uniform
+        intervals of ``substeps`` Radau nodes: the arm gathers its speed over the first
+        interval at constant acceleration, cruises with the slowest joint at ``speed`` times
+        its limit, and sheds it over the last interval, as the exact optimum of a task
+        limited by speed alone does; t_f is then `speed_bound` / ``speed``. ``ends``: the
+        second and the second-last knot's speed as fractions of the cruise (the intervals
+        next to them ramp linearly), where the dynamics over the first and last interval
+        make a projection overshoot there; t_f grows by the distance that loses. Torques
+        are each interval's mean of the path dynamics. None where that timing needs more
+        than the torque limits (less the torque margin) or the tool-speed limit times
+        ``speed``: the task is not limited by the joints' speed alone."""
+        arm, N, G = self.arm, intervals, self.config.grid
+        travel = np.subtract(problem.goal, problem.start)
+        # ds/dt at each knot (s in [0, 1] along the line), linear in time within an interval
+        rate = speed / float(np.max(np.abs(travel) / np.asarray(arm.velocity_limit)))
+        knot_rate = np.full(N + 1, rate)
+        knot_rate[[0, -1]] = 0.0
+        knot_rate[[1, -2]] *= ends
+        covered = (knot_rate[:-1] + knot_rate[1:]) / 2  # of the line per unit time
+        h = 1.0 / float(np.sum(covered))  # N intervals of h cover the line
+        s_knot = np.concatenate([[0.0], np.cumsum(h * covered)])
+
+        def state(t: np.ndarray):
+            """s, ds/dt and d2s/dt2 at times t."""
+            k = np.clip((t / h).astype(int), 0, N - 1)
+            accel = (knot_rate[k + 1] - knot_rate[k]) / h
+            local = t - k * h
+            s = s_knot[k] + knot_rate[k] * local + 0.5 * accel * local**2
+            return np.clip(s, 0.0, 1.0), knot_rate[k] + accel * local, accel
+
+        # the path dynamics along the line (q' = travel, q'' = 0) on the retiming's grid
+        s_grid = np.linspace(0.0, 1.0, G + 1)
+        q_grid = problem.start + s_grid[:, None] * travel
+        dq = np.repeat(travel[None, :], G + 1, axis=0)
+        a, b, c, tool2 = (m.T for m in self._terms(q_grid.T, dq.T, np.zeros_like(dq).T))
+        limit = problem.tool_speed_limit
+        if limit is not None and float(np.max(tool2)) * rate**2 > (speed * limit) ** 2:
+            return None
+        # each interval's torque: the mean of the path dynamics at four points in it
+        t_mid = ((np.arange(N)[:, None] + (np.arange(4) + 0.5) / 4) * h).ravel()
+        s_m, sd_m, sdd_m = state(t_mid)
+        terms = np.stack([np.interp(s_m, s_grid, m[:, j]) for m in (a, b, c) for j in range(arm.n)])
+        n = arm.n
+        tau = terms[:n] * sdd_m + terms[n : 2 * n] * sd_m**2 + terms[2 * n :]
+        tau = tau.T.reshape(N, 4, n).mean(axis=1)
+        if np.any(np.abs(tau) > (1 - self.config.torque_margin) * np.asarray(arm.torque_limit)):
+            return None
+        fractions = np.asarray(ca.collocation_points(substeps, "radau"))
+        t_nodes = np.concatenate([[0.0], ((np.arange(N)[:, None] + fractions) * h).ravel()])
+        s, sd, _ = state(t_nodes)
+        nodes = np.concatenate([problem.start + s[:, None] * travel, sd[:, None] * travel], axis=1)
+        nodes[-1, :n], nodes[-1, n:] = problem.goal, 0.0
+        knots = nodes[::substeps]
+        return Guess(N * h, knots[:, :n], knots[:, n:], tau, nodes=nodes)
+
     def timing(
         self,
         problem,
