@@ -313,8 +313,8 @@ def test_the_line_timed_at_the_speed_bound_ramps_over_one_interval_at_each_end(l
     """`Retimer.speed_bound_guess`: rest to rest along the line, the slowest joint cruising
     at the given fraction of its limit from the second knot to the second-last, t_f the
     speed bound over that fraction; close to the collocation equations (under gravity too),
-    so that a projection hardly moves it; ``ends`` lowers the knots next to the ends, at a
-    cost in time of the distance it loses; and no such timing where the torque or the tool
+    so that a projection hardly moves it; ``scale`` lowers the knots it is given, at a cost
+    in time of the distance it loses; and no such timing where the torque or the tool
     speed cannot follow it."""
     arm = replace(arm_of(links), gravity=9.81)
     start = np.array([0.3, 0.2, -0.1][:links])
@@ -334,9 +334,11 @@ def test_the_line_timed_at_the_speed_bound_ramps_over_one_interval_at_each_end(l
     assert residual < 1e-10
     np.testing.assert_allclose(projected.q, guess.q, atol=2e-3)
     np.testing.assert_allclose(projected.tau, guess.tau, atol=0.02 * max(arm.torque_limit))
-    lowered = retimer.speed_bound_guess(problem, N, 3, speed, ends=(0.99, 0.98))
+    scale = np.ones(N + 1)
+    scale[[1, -3]] = 0.99, 0.98
+    lowered = retimer.speed_bound_guess(problem, N, 3, speed, scale)
     slower = np.max(np.abs(lowered.qd) / np.asarray(arm.velocity_limit), axis=1)
-    np.testing.assert_allclose(slower[[1, -2]], [0.99 * speed, 0.98 * speed], rtol=1e-12)
+    np.testing.assert_allclose(slower[1:-1], speed * scale[1:-1], rtol=1e-12)
     # each lowered knot loses (1 - f) of an interval's cruise distance: the cruise (N - 1
     # intervals' distance) makes it up
     lost = 0.01 + 0.02

@@ -370,10 +370,11 @@ class Planner:
         the plan of the line timed at the speed bound (`Retimer.speed_bound_guess`), projected and
         checked; None where no such timing exists or it fails the check.
 
-        Its projection overshoots the speed at the second-last (or second) knot, where the
-        dynamics over the last (first) interval are not those of a constant acceleration:
-        the ramp next to it is lowered by that excess and the line projected again (the
-        time it loses is the excess times a fiftieth of an interval). Such a plan is within
+        Its projection overshoots the speed near the ends, most at the second-last knot,
+        where the dynamics over the last interval are not those of a constant acceleration:
+        the knots over the OCP's speed back-off are lowered by their excess and the line
+        projected again (the time that loses is the excess times an interval, a fiftieth of
+        the excess in t_f). Such a plan is within
         0.05% of the bound, below which no exact optimum of the benchmark lies: refine mode
         has nothing for IPOPT to find."""
         t0 = time.perf_counter()
@@ -384,10 +385,10 @@ class Planner:
         projector, retimer = self._projector(problem), self._retimer(problem)
         N, M = self.param.N, projector.ocp.M
         vmax = np.asarray(problem.arm.velocity_limit)
-        ends = np.ones(2)
+        scale = np.ones(N + 1)  # each knot's speed, a fraction of the cruise
         for correction in range(2):
             t0 = time.perf_counter()
-            guess = retimer.speed_bound_guess(problem, N, M, SQUEEZE_SPEED, tuple(ends))
+            guess = retimer.speed_bound_guess(problem, N, M, SQUEEZE_SPEED, scale)
             stages["hypotheses_s"] += time.perf_counter() - t0
             if guess is None:
                 return free, None  # not limited by the joints' speed alone
@@ -400,11 +401,12 @@ class Planner:
                 return free, None  # a torque clipped at its limit
             # the knots keep the exact OCP's back-off from the speed limits
             speeds = np.max(np.abs(projected.qd) / vmax, axis=1)
-            if speeds.max() <= 1 - self.ocp_config.speed_backoff:
+            over = speeds > 1 - self.ocp_config.speed_backoff
+            if not np.any(over):
                 break
             if correction == 1:
                 return free, None
-            ends = ends * np.minimum(1.0, SQUEEZE_SPEED / speeds[[1, -2]])
+            scale[over] *= SQUEEZE_SPEED / speeds[over]
         method = "refined" if mode == "refine" else "projected"
         cand = replace(_trajectory(projected, method), message=AT_BOUND)
         report = self._timed_check(problem, cand, stages)

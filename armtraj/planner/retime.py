@@ -104,26 +104,25 @@ class Retimer:
         intervals: int,
         substeps: int,
         speed: float,
-        ends: tuple[float, float] = (1.0, 1.0),
+        scale: np.ndarray | None = None,
     ) -> Guess | None:
         """The straight joint-space line timed at the speed bound, on ``intervals`` uniform
         intervals of ``substeps`` Radau nodes: the arm gathers its speed over the first
         interval at constant acceleration, cruises with the slowest joint at ``speed`` times
         its limit, and sheds it over the last interval, as the exact optimum of a task
-        limited by speed alone does; t_f is then `speed_bound` / ``speed``. ``ends``: the
-        second and the second-last knot's speed as fractions of the cruise (the intervals
-        next to them ramp linearly), where the dynamics over the first and last interval
-        make a projection overshoot there; t_f grows by the distance that loses. Torques
-        are each interval's mean of the path dynamics. None where that timing needs more
+        limited by speed alone does; t_f is then `speed_bound` / ``speed``. ``scale``: each
+        knot's speed as a fraction of the cruise (intervals + 1 of them; the speed is linear
+        in time between knots), lowered where the dynamics over the end intervals make a
+        projection overshoot; t_f grows by the distance that loses. Torques are each
+        interval's mean of the path dynamics. None where that timing needs more
         than the torque limits (less the torque margin) or the tool-speed limit times
         ``speed``: the task is not limited by the joints' speed alone."""
         arm, N, G = self.arm, intervals, self.config.grid
         travel = np.subtract(problem.goal, problem.start)
         # ds/dt at each knot (s in [0, 1] along the line), linear in time within an interval
         rate = speed / float(np.max(np.abs(travel) / np.asarray(arm.velocity_limit)))
-        knot_rate = np.full(N + 1, rate)
+        knot_rate = np.full(N + 1, rate) if scale is None else rate * np.asarray(scale, float)
         knot_rate[[0, -1]] = 0.0
-        knot_rate[[1, -2]] *= ends
         covered = (knot_rate[:-1] + knot_rate[1:]) / 2  # of the line per unit time
         h = 1.0 / float(np.sum(covered))  # N intervals of h cover the line
         s_knot = np.concatenate([[0.0], np.cumsum(h * covered)])
