@@ -372,9 +372,10 @@ class Planner:
 
         Its projection overshoots the speed near the ends, most at the second-last knot,
         where the dynamics over the last interval are not those of a constant acceleration:
-        the knots over the OCP's speed back-off are lowered by their excess and the line
-        projected again (the time that loses is the excess times an interval, a fiftieth of
-        the excess in t_f). Such a plan is within
+        those knots start lowered (`END_KNOTS_LOWERED`), and any knot still over the OCP's
+        speed back-off is lowered by its excess and the line projected again (the time
+        that loses is the excess times an interval, a fiftieth of the excess in t_f). Such
+        a plan is within
         0.05% of the bound, below which no exact optimum of the benchmark lies: refine mode
         has nothing for IPOPT to find."""
         t0 = time.perf_counter()
@@ -386,6 +387,7 @@ class Planner:
         N, M = self.param.N, projector.ocp.M
         vmax = np.asarray(problem.arm.velocity_limit)
         scale = np.ones(N + 1)  # each knot's speed, a fraction of the cruise
+        scale[[-2, -3]] -= END_KNOTS_LOWERED  # where the projection overshoots
         for correction in range(2):
             t0 = time.perf_counter()
             guess = retimer.speed_bound_guess(problem, N, M, SQUEEZE_SPEED, scale)
@@ -1166,6 +1168,12 @@ SQUEEZE_SPEED = 1 - 3e-4
 
 #: What a squeezed answer says it is
 SQUEEZED = "the projection squeezed to the speed bound, without IPOPT"
+
+#: The line at the speed bound: the second-last and third-last knots' speed lowered by these
+#: fractions of the cruise before the first projection, which overshoots there by 0.06-0.23%
+#: (the dynamics over the last interval); it costs a fiftieth of their sum in t_f. On seed 0
+#: 107 of 109 such lines then keep the speed back-off after one projection (2 of 109 without)
+END_KNOTS_LOWERED = (0.005, 0.002)
 
 #: What the straight line planned at the speed bound says it is (`Planner._at_speed_bound`)
 AT_BOUND = "the straight line timed at the speed bound"
