@@ -11,7 +11,7 @@ import pytest
 import torch
 from conftest import run_cli
 
-from armtraj.arm import joint_positions_np
+from armtraj.arm import joint_positions_np, planar3_arm
 from armtraj.check.verifier import verify
 from armtraj.datagen.distributions import get_distribution
 from armtraj.geometry import body_gaps, circle_gaps, pose_clearance
@@ -611,8 +611,8 @@ def test_refine_mode_leaves_a_projection_that_failed_the_check_unrefined(monkeyp
 def test_the_line_at_the_speed_bound_answers_before_the_network_is_asked(mode):
     """Where the line is free and the task limited by speed alone, the line timed at the
     speed bound is projected and checked before anything is predicted: within 0.05% of the
-    bound (and so of the exact optimum) in both modes, its knots within the speed it was
-    timed at, without IPOPT; where its check fails, the task is planned as without it."""
+    bound (and so of the exact optimum) in both modes, its knots within the exact OCP's
+    speed back-off, without IPOPT; where its check fails, the task is planned as without it."""
     problem = get_distribution("hera-reach").samples(0, 1)[0]  # one circle, far from the line
     bound = speed_bound(problem, 50)
     planner = Planner(None, PlannerConfig(fallback=False))
@@ -653,8 +653,6 @@ def test_the_line_at_the_speed_bound_answers_before_the_network_is_asked(mode):
 def test_a_task_for_another_arm_is_refused_even_where_its_line_would_answer():
     """The model is for 2-joint arms: a 3-joint task is bad input before anything is planned,
     whether or not its straight line at the speed bound would pass without the network."""
-    from armtraj.arm import planar3_arm
-
     task = Problem(planar3_arm(), (0.3, 0.2, -0.1), (0.5, -0.1, 0.2), body=None)
     planner = Planner(None, PlannerConfig(fallback=False))
     with pytest.raises(ValueError, match="the model is for 2-joint arms, the task has 3"):

@@ -92,12 +92,7 @@ from armtraj.planner.path import (
 from armtraj.planner.pathopt import PathOptConfig, PathOptimiser
 from armtraj.planner.projection import Projector, stretched
 from armtraj.planner.result import PlanRecord, Rejected
-from armtraj.planner.retime import (
-    RetimeConfig,
-    Retimer,
-    Timing,
-    speed_bound,
-)
+from armtraj.planner.retime import RetimeConfig, Retimer, Timing, speed_bound
 from armtraj.problem import Problem
 from armtraj.trajectory import Guess, Trajectory
 
@@ -151,8 +146,8 @@ class PlannerConfig:
     #: most such tasks (speed-limited), at the cost of one retiming
     straight: bool = True
     #: where that line is free, it is first planned timed at the speed bound, before the
-    #: network is asked (`Retimer.speed_bound_guess`: the optimum of a task limited by speed alone):
-    #: where it passes the check it is the answer, in either mode
+    #: network is asked (`Retimer.speed_bound_guess`: the optimum of a task limited by
+    #: speed alone): where it passes the check it is the answer, in either mode
     straight_at_bound: bool = True
     #: shortest paths of the rescue's joint-space grid planned as hypotheses too (about 10 ms
     #: for the grid: off by default, the rescue uses it when every hypothesis fails)
@@ -367,17 +362,16 @@ class Planner:
         self, problem: Problem, mode: str, stages: dict[str, float]
     ) -> tuple[bool, Trajectory | None]:
         """Whether the straight line is free, and where it is (and ``straight_at_bound``),
-        the plan of the line timed at the speed bound (`Retimer.speed_bound_guess`), projected and
-        checked; None where no such timing exists or it fails the check.
+        the plan of the line timed at the speed bound (`Retimer.speed_bound_guess`),
+        projected and checked; None where no such timing exists or it fails the check.
 
         Its projection overshoots the speed near the ends, most at the second-last knot,
         where the dynamics over the last interval are not those of a constant acceleration:
         those knots start lowered (`END_KNOTS_LOWERED`), and any knot still over the OCP's
         speed back-off is lowered by its excess and the line projected again (the time
         that loses is the excess times an interval, a fiftieth of the excess in t_f). Such
-        a plan is within
-        0.05% of the bound, below which no exact optimum of the benchmark lies: refine mode
-        has nothing for IPOPT to find."""
+        a plan is within 0.05% of the bound, below which no exact optimum of the benchmark
+        lies: refine mode has nothing for IPOPT to find."""
         t0 = time.perf_counter()
         free = _line_is_free(problem)
         stages["hypotheses_s"] = time.perf_counter() - t0

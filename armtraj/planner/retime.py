@@ -114,9 +114,9 @@ class Retimer:
         knot's speed as a fraction of the cruise (intervals + 1 of them; the speed is linear
         in time between knots), lowered where the dynamics over the end intervals make a
         projection overshoot; t_f grows by the distance that loses. Torques are each
-        interval's mean of the path dynamics. None where that timing needs more
-        than the torque limits (less the torque margin) or the tool-speed limit times
-        ``speed``: the task is not limited by the joints' speed alone."""
+        interval's mean of the path dynamics. None where that timing needs more than the
+        torque limits (less the torque margin) or the tool-speed limit times ``speed``: the
+        task is not limited by the joints' speed alone."""
         arm, N, G = self.arm, intervals, self.config.grid
         travel = np.subtract(problem.goal, problem.start)
         # ds/dt at each knot (s in [0, 1] along the line), linear in time within an interval
