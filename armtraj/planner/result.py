@@ -34,8 +34,9 @@ class PlanRecord:
 
     mode: str  #: "raw", "project" or "refine"
     answered_by: str  #: one of `ANSWERED_BY`
-    #: wall time (s) per stage: predict_s, hypotheses_s (paths fitted), retime_s (cleared and
-    #: retimed), project_s, check_s, ...
+    #: wall time (s) per stage that ran: predict_s (not where the line at the speed bound
+    #: answered), hypotheses_s (paths fitted), retime_s (cleared and retimed), project_s,
+    #: check_s, ...
     stages: dict[str, float]
     candidates: int  #: candidates built and checked (projection, refinement, rescue)
     check: FastReport | None = None  #: the fast check of the answer (None: not checked)
