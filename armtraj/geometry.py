@@ -98,12 +98,17 @@ def hera_body() -> Body:
 
 
 def segment_point_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Exact distance from points c to segments [a, b]; broadcasting over leading axes."""
-    ab = b - a
-    denom = np.maximum((ab * ab).sum(-1), 1e-300)
-    lam = np.clip(((c - a) * ab).sum(-1) / denom, 0.0, 1.0)
-    closest = a + lam[..., None] * ab
-    return np.linalg.norm(c - closest, axis=-1)
+    """Exact distance from points c to segments [a, b]; broadcasting over leading axes.
+
+    Written per coordinate: numpy's reductions over a last axis of two were two thirds of
+    its time (the check's circles on 1000 poses), and the sums come out bit for bit the
+    same (x then y)."""
+    ax, ay, cx, cy = a[..., 0], a[..., 1], c[..., 0], c[..., 1]
+    abx, aby = b[..., 0] - ax, b[..., 1] - ay
+    denom = np.maximum(abx * abx + aby * aby, 1e-300)
+    lam = np.clip(((cx - ax) * abx + (cy - ay) * aby) / denom, 0.0, 1.0)
+    dx, dy = cx - (ax + lam * abx), cy - (ay + lam * aby)
+    return np.sqrt(dx * dx + dy * dy)
 
 
 def circle_gaps(arm: Arm, q: np.ndarray, circles: np.ndarray) -> np.ndarray:
