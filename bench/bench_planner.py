@@ -143,8 +143,9 @@ def main() -> None:
     bare = Planner(args.model, PlannerConfig(fallback=False, optimise_paths=args.optimise_paths))
     one_per_structure = {Structure.of(p): p for p in tasks}
     for p in one_per_structure.values():  # warm-up: every solver is built before any timing
-        planner.plan(p, "refine")
-        bare.plan(p, "refine")
+        for mode in ("project", "refine"):  # project's path optimiser is its own (~70 ms)
+            planner.plan(p, mode)
+            bare.plan(p, mode)
         solve(p)
     # ... and every compiled NLP (`codegen.NlpBuild`; the planner's refine shares them)
     structures = {
