@@ -320,7 +320,8 @@ def poses_clear(
     """Which poses of the batch q (..., n) clear every circle and the body by ``clearance``:
     ``pose_clearance(...) >= clearance``, with the body's exact gaps computed only for the
     poses that a cheap lower bound (a link's lower end minus the profile's maximum under it,
-    `Body.max_height_between`) does not already prove clear, and that clear the circles."""
+    `Body.max_height_between`) does not already prove clear, that clear the circles, and
+    that no point along a link proves short of it (`_clears_body`)."""
     q = np.asarray(q, float)
     lead = q.shape[:-1]
     q = q.reshape(-1, arm.n)
@@ -329,7 +330,7 @@ def poses_clear(
     if len(circles):
         clear = circle_gaps(arm, q, circles).min(axis=(-1, -2)) >= clearance
     if body is not None and clear.any():
-        clear[clear] = body_gaps_below(arm, q[clear], body, clearance).min(axis=-1) >= clearance
+        clear[clear] = _clears_body(arm, q[clear], body, clearance)
     return clear.reshape(lead)
 
 
@@ -345,6 +346,37 @@ def keeps_clearance(
     if body is None:
         return True
     return bool(body_gaps_below(arm, q, body, clearance).min() >= clearance)
+
+
+#: Points along each link at which `_clears_body` looks for a gap below the level.
+SHORT_SAMPLES = 5
+
+
+def _clears_body(arm: Arm, q: np.ndarray, body: Body, level: float) -> np.ndarray:
+    """Whether each pose of the batch q (S, n) clears the body by ``level``: the exact gaps
+    (a root search per link) only where neither a lower bound proves it clear
+    (`body_gap_bounds`) nor the gap at one of `SHORT_SAMPLES` points along a link proves it
+    short. On a joint-space grid most poses near the body dip into it (6459 of the 7465
+    that the bound leaves open, over 20 hera-reach grids), and a point below the level says
+    so without the search. (Not for a path that is to be proved clear, `keeps_clearance`:
+    there every open pose needs its search anyway, and the samples would only add to it.)"""
+    clear = np.all(body_gap_bounds(arm, q, body) >= level, axis=-1)
+    open_ = np.flatnonzero(~clear)
+    if not len(open_):
+        return clear
+    a, b = body_segments(arm, q[open_])  # (m, n, 2)
+    s = np.linspace(0.0, 1.0, SHORT_SAMPLES)[:, None]
+    points = a[..., None, :] + s * (b - a)[..., None, :]  # (m, n, K, 2)
+    x, y = points[..., 0], points[..., 1]
+    lo, hi = body.x_range
+    over = (x >= lo) & (x <= hi)
+    # a nanometre below: where the sampled gap meets the level, the rounding of another
+    # evaluation of the profile must not decide; the exact search does
+    short = np.any(over & (y - body.height(x) < level - 1e-9), axis=(-1, -2))
+    exact = open_[~short]
+    if len(exact):
+        clear[exact] = body_gaps(arm, q[exact], body).min(axis=-1) >= level
+    return clear
 
 
 def body_gap_bounds(arm: Arm, q: np.ndarray, body: Body) -> np.ndarray:

@@ -28,3 +28,22 @@ def test_segment_point_distance_broadcasts_links_against_centres():
         one = segment_point_distance(p[i, link], p[i, link + 1], centres[k])
         assert grid[i, link, k] == one
     assert segment_point_distance(np.zeros(2), np.array([1.0, 0.0]), np.array([0.5, 2.0])) == 2.0
+
+
+def test_poses_clear_on_a_joint_space_grid_is_the_exact_gaps_against_the_clearance():
+    """The grid's free cells (`poses_clear`, which skips the exact search where a point along
+    a link already dips below the level) pose by pose against the exact gaps, on grids that
+    fold the arm into the body and through the circles."""
+    from armtraj.datagen.distributions import get_distribution
+    from armtraj.geometry import body_gaps, pose_clearance, poses_clear
+
+    axis = np.linspace(-np.pi + 0.05, np.pi - 0.05, 15)
+    grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+    for i in range(10):
+        problem = get_distribution("hera-reach").sample(13, i)
+        arm, circles, body = problem.arm, problem.circles_array, problem.body
+        assert body_gaps(arm, grid, body).min() < 0.0  # some cells dip into the body
+        gaps = pose_clearance(arm, grid, circles, body)
+        for level in (0.0, problem.clearance, problem.clearance + 0.001, float(np.median(gaps))):
+            clear = poses_clear(arm, grid.reshape(15, 15, 2), circles, body, level)
+            np.testing.assert_array_equal(clear, (gaps >= level).reshape(15, 15))
