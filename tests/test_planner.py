@@ -22,6 +22,7 @@ from armtraj.paper import load_case
 from armtraj.planner.pipeline import (
     AT_BOUND,
     MARGIN_SLACK,
+    MODES,
     SQUEEZE_SPEED,
     Planner,
     PlannerConfig,
@@ -657,3 +658,16 @@ def test_a_task_for_another_arm_is_refused_even_where_its_line_would_answer():
     planner = Planner(None, PlannerConfig(fallback=False))
     with pytest.raises(ValueError, match="the model is for 2-joint arms, the task has 3"):
         planner.plan_batch([task], "project")
+
+
+def test_a_task_whose_goal_is_its_start_is_planned_in_every_mode():
+    """No travel: nothing to time at the speed bound (which is 0); the planner answers with a
+    verified trajectory as for any task, never a division by zero (raw by its rescue, as
+    almost always)."""
+    task = get_distribution("hera-reach").sample(0, 3)
+    still = replace(task, goal=task.start)
+    planner = Planner()
+    for mode in MODES:
+        planned = planner.plan(still, mode)
+        assert planned.status == "ok", (mode, planned.message)
+        assert verify(still, planned).feasible

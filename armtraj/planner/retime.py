@@ -116,9 +116,12 @@ class Retimer:
         projection overshoot; t_f grows by the distance that loses. Torques are each
         interval's mean of the path dynamics. None where that timing needs more than the
         torque limits (less the torque margin) or the tool-speed limit times ``speed``: the
-        task is not limited by the joints' speed alone."""
+        task is not limited by the joints' speed alone, or where start and goal are the same
+        pose (no travel to time)."""
         arm, N, G = self.arm, intervals, self.config.grid
         travel = np.subtract(problem.goal, problem.start)
+        if not np.any(travel):
+            return None
         # ds/dt at each knot (s in [0, 1] along the line), linear in time within an interval
         rate = speed / float(np.max(np.abs(travel) / np.asarray(arm.velocity_limit)))
         knot_rate = np.full(N + 1, rate) if scale is None else rate * np.asarray(scale, float)
