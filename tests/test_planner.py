@@ -671,3 +671,20 @@ def test_a_task_whose_goal_is_its_start_is_planned_in_every_mode():
         planned = planner.plan(still, mode)
         assert planned.status == "ok", (mode, planned.message)
         assert verify(still, planned).feasible
+
+
+def test_tool_speed_limited_tasks_are_answered_by_their_candidates():
+    """A 0.25 m/s tool-speed limit (comfortable near people): the projection's knots and the
+    check between them come out over the tool's limit as over the joints', and the same
+    repairs (local slow-downs, a stretch) bring them within it, instead of the fallback.
+    Before, three of these seven solvable tasks failed the check on the tool's speed."""
+    from armtraj.arm import tool_velocity_np
+
+    planner = Planner(None, PlannerConfig(fallback=False))
+    for task in get_distribution("hera-reach").samples(0, 7):
+        limited = replace(task, tool_speed_limit=0.25)
+        planned = planner.plan(limited, "project")
+        assert planned.status == "ok", planned.message
+        assert verify(limited, planned).feasible
+        tool = np.linalg.norm(tool_velocity_np(limited.arm, planned.q, planned.qd), axis=1)
+        assert tool.max() <= 0.25

@@ -120,6 +120,32 @@ def test_a_speed_scale_lowers_the_limits_only_where_it_is_set():
     assert free.t_f < slowed.t_f < uniform.t_f
 
 
+def test_a_speed_scale_lowers_the_tool_speed_limit_there_too():
+    """Where the tool's limit binds, a speed scale slows the tool there: the local slow-downs
+    of the planner's projection rounds act on whichever limit the motion came out over."""
+    from armtraj.arm import tool_velocity_np
+
+    problem = Problem.from_dict(
+        {
+            "schema": "armtraj.problem/1",
+            "arm": "hera",
+            "start": [2.356, 0.0],
+            "goal": [0.6, 0.0],
+            "tool_speed_limit": 0.25,
+        }
+    )
+    retimer = Retimer(problem.arm)
+    path = line_path(problem.start, problem.goal, PathConfig())
+    grid = retimer.config.grid
+    half = np.where(np.arange(grid + 1) >= grid // 2, 0.8, 1.0)
+    free, slowed = retimer.retime(problem, path, 50), retimer.retime(problem, path, 50, half)
+    tool = np.linalg.norm(tool_velocity_np(problem.arm, slowed.q, slowed.qd), axis=1) / 0.25
+    at = retimer.grid_positions(path, slowed.q)
+    assert np.max(tool[at > grid // 2]) <= 0.8 * (1 - retimer.config.speed_margin) + 1e-9
+    assert np.max(tool[at < grid // 2]) > 0.95  # the tool's limit binds: not the joints'
+    assert slowed.t_f > free.t_f
+
+
 def test_a_pose_that_gravity_pulls_harder_than_the_motors_hold_cannot_be_retimed():
     arm = Arm(
         lengths=(0.3, 0.3),

@@ -90,7 +90,7 @@ from armtraj.planner.path import (
     obstacle_gaps,
 )
 from armtraj.planner.pathopt import PathOptConfig, PathOptimiser
-from armtraj.planner.projection import Projector, stretched
+from armtraj.planner.projection import Projector, knot_speed_ratios, stretched
 from armtraj.planner.result import PlanRecord, Rejected
 from armtraj.planner.retime import RetimeConfig, Retimer, Timing, speed_bound
 from armtraj.problem import Problem
@@ -1013,7 +1013,6 @@ class Planner:
         motion in time."""
         cfg = self.config
         projector = self._projector(problem)
-        vmax = np.asarray(problem.arm.velocity_limit)
         tau_max = np.asarray(problem.arm.torque_limit)
         limits = None  # the path's own limits, lowered where the motion came out over them
         for round_ in range(cfg.local_rounds + 1):
@@ -1035,7 +1034,7 @@ class Planner:
             elif local:
                 slower = self._slower_where_over(
                     problem, path, projected.q, limits, stages,
-                    speed=np.max(np.abs(projected.qd) / vmax, axis=1),
+                    speed=knot_speed_ratios(problem, projected),
                 )  # fmt: skip
             if slower is None:
                 t1 = time.perf_counter()
@@ -1055,8 +1054,10 @@ class Planner:
             if slower is None:
                 break
             retimed, limits = slower
-        if report is not None and report.reason == "speed":
-            projected = self._within_speed(problem, projected, report.speed_ratio, stages)
+        if report is not None and set(report.reason.split(", ")) <= {"speed", "tool speed"}:
+            # over between the knots still (the tool's speed has no local round there)
+            ratio = max(report.speed_ratio, report.tool_speed_ratio or 0.0)
+            projected = self._within_speed(problem, projected, ratio, stages)
             cand = _trajectory(projected, "projected")
             report = self._timed_check(problem, cand, stages)
         return projected, cand, report

@@ -18,6 +18,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import lapack
 
+from armtraj.arm import tool_velocity_np
 from armtraj.codegen import BufferedFunction, compiled
 from armtraj.ocp.transcription import MinTimeOCP
 from armtraj.problem import Problem
@@ -41,6 +42,16 @@ def stretched(guess: Guess, stretch: float) -> Guess:
     return Guess(
         guess.t_f * stretch, guess.q, guess.qd / stretch, guess.tau / stretch**2, nodes=nodes
     )
+
+
+def knot_speed_ratios(problem: Problem, guess: Guess) -> np.ndarray:
+    """Each knot's speed against its limits (N + 1): the fastest joint's ratio to its limit,
+    or the tool's to the tool-speed limit where that is higher."""
+    ratio = np.max(np.abs(guess.qd) / np.asarray(problem.arm.velocity_limit), axis=1)
+    if problem.tool_speed_limit is not None:
+        tool = np.linalg.norm(tool_velocity_np(problem.arm, guess.q, guess.qd), axis=-1)
+        ratio = np.maximum(ratio, tool / problem.tool_speed_limit)
+    return ratio
 
 
 class Projector:
@@ -153,9 +164,9 @@ class Projector:
         self, problem: Problem, guess: Guess, stretch: float, iterations: int, rounds: int
     ) -> Guess:
         """Project; where the torque limits stall the projection (a torque clipped at its
-        limit leaves the dynamics unmet) or node speeds exceed their limits, stretch t_f and
-        project again (up to ``rounds`` times): speeds scale with 1 / t_f and torques roughly
-        with 1 / t_f^2."""
+        limit leaves the dynamics unmet) or knot speeds exceed their limits (the tool's too),
+        stretch t_f and project again (up to ``rounds`` times): speeds scale with 1 / t_f and
+        torques roughly with 1 / t_f^2."""
         projected, residual = self.project(problem, guess, stretch, iterations)
         return self.within_limits(problem, projected, residual, iterations, rounds)
 
@@ -164,9 +175,8 @@ class Projector:
     ) -> Guess:
         """`project_within_limits`'s rounds on a projection already made (with the
         ``residual`` it left)."""
-        vmax = np.asarray(problem.arm.velocity_limit)
         for _ in range(rounds):
-            ratio = float(np.max(np.abs(projected.qd) / vmax))
+            ratio = float(np.max(knot_speed_ratios(problem, projected)))
             if residual > 1e-8:
                 more = 1.01  # 2% torque headroom
             elif ratio > 1 - 1e-3:

@@ -91,9 +91,9 @@ class Retimer:
         on N equal time intervals. None when no timing keeps the torques within their limits.
 
         ``speed_scale``, ``torque_scale`` (grid + 1 factors in (0, 1], at the grid's points,
-        which are equally spaced in arc length): the joint-speed and torque limits scaled
-        there, to slow the path down where a projection of its timing came out over them
-        (`grid_positions`).
+        which are equally spaced in arc length): the speed limits (the joints' and the tool's)
+        and the torque limits scaled there, to slow the path down where a projection of its
+        timing came out over them (`grid_positions`).
         """
         timing = self.timing(problem, path, speed_scale, torque_scale)
         return None if timing is None else timing.sample(N)
@@ -190,6 +190,8 @@ class Retimer:
             x_max = np.min((vmax / np.abs(dq)) ** 2, axis=1)
             if problem.tool_speed_limit is not None:
                 vtool = problem.tool_speed_limit * (1 - cfg.speed_margin)
+                if speed_scale is not None:
+                    vtool = vtool * np.asarray(speed_scale, float)
                 x_max = np.minimum(x_max, vtool**2 / tool2.ravel())
         x_max[[0, -1]] = 0.0  # rest at both ends
         step = np.diff(sigma)
