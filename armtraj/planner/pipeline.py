@@ -889,11 +889,12 @@ class Planner:
             stages["refine_s"] += time.perf_counter() - t0
         refined = replace(solution.trajectory, method="refined")
         refined_report = self._timed_check(problem, refined, stages)
-        if refined_report is not None and refined_report.reason == "speed":
-            # IPOPT holds the speed limits at the collocation nodes, and between them the
-            # speed can bulge over: stretched by the excess and projected, like a candidate.
+        ratio = _over_speed_only(refined_report)
+        if ratio is not None:
+            # IPOPT holds the speed limits (the joints', the tool's) at the collocation nodes,
+            # and between them the speed can bulge over: stretched by the excess and
+            # projected, like a candidate.
             t = solution.trajectory
-            ratio = refined_report.speed_ratio
             iterate = Guess(t.t_f, t.q, t.qd, t.tau, nodes=solution.nodes)
             refined = replace(
                 _trajectory(self._within_speed(problem, iterate, ratio, stages), "refined"),
@@ -1054,9 +1055,8 @@ class Planner:
             if slower is None:
                 break
             retimed, limits = slower
-        if report is not None and set(report.reason.split(", ")) <= {"speed", "tool speed"}:
-            # over between the knots still (the tool's speed has no local round there)
-            ratio = max(report.speed_ratio, report.tool_speed_ratio or 0.0)
+        ratio = _over_speed_only(report)
+        if ratio is not None:  # over between the knots still (the tool has no local round)
             projected = self._within_speed(problem, projected, ratio, stages)
             cand = _trajectory(projected, "projected")
             report = self._timed_check(problem, cand, stages)
@@ -1224,6 +1224,14 @@ def _keeps_margin(problem: Problem, cand: Trajectory) -> bool:
 
 def _passed(report: FastReport | None) -> bool:
     return report is not None and report.feasible
+
+
+def _over_speed_only(report: FastReport | None) -> float | None:
+    """Where the check rejects a trajectory for its speed alone (the joints', the tool's or
+    both), the ratio to stretch it by; None otherwise."""
+    if report is None or not set(report.reason.split(", ")) <= {"speed", "tool speed"}:
+        return None
+    return max(report.speed_ratio, report.tool_speed_ratio or 0.0)
 
 
 @dataclass(frozen=True)
