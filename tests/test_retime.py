@@ -373,3 +373,28 @@ def test_the_line_timed_at_the_speed_bound_ramps_over_one_interval_at_each_end(l
     assert Retimer(weak).speed_bound_guess(replace(problem, arm=weak), N, 3, speed) is None
     gentle = replace(problem, tool_speed_limit=0.05)
     assert retimer.speed_bound_guess(gentle, N, 3, speed) is None
+
+
+def test_the_tool_line_path_moves_the_tool_along_its_segment():
+    """The tool-line hypothesis: from start to goal at rest, the tool within a centimetre of
+    the straight segment (the spline's rests bend it near the ends) where the joint-space
+    line's tool swings far off it; None where the elbow would have to flip, or for 3 links."""
+    from armtraj.arm import joint_positions_np
+    from armtraj.geometry import segment_point_distance
+    from armtraj.planner.path import tool_line_path
+
+    arm, config = hera_arm(), PathConfig()
+    start, goal = np.array([2.356, 0.0]), np.array([1.0, 1.2])
+    path = tool_line_path(arm, start, goal, config)
+    np.testing.assert_allclose(path(0.0), start, atol=1e-12)
+    np.testing.assert_allclose(path(1.0), goal, atol=1e-12)
+    assert np.allclose(path([0.0, 1.0], 1), 0.0)  # at rest at both ends
+    s = np.linspace(0.0, 1.0, 200)
+    ends = joint_positions_np(arm, np.stack([start, goal]))[:, -1]
+    off = segment_point_distance(ends[0], ends[1], joint_positions_np(arm, path(s))[:, -1])
+    line = line_path(start, goal, config)
+    swing = segment_point_distance(ends[0], ends[1], joint_positions_np(arm, line(s))[:, -1])
+    assert off.max() < 0.01 < swing.max()
+    assert tool_line_path(arm, np.array([1.0, 0.5]), np.array([1.5, -0.5]), config) is None
+    three = planar3_arm()
+    assert tool_line_path(three, np.zeros(3), np.full(3, 0.3), config) is None

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import BSpline
 
-from armtraj.arm import Arm
+from armtraj.arm import Arm, joint_positions_np
 from armtraj.codegen import BufferedFunction, compiled
 from armtraj.geometry import (
     Body,
@@ -83,6 +83,38 @@ def line_path(start: np.ndarray, goal: np.ndarray, config: PathConfig) -> BSplin
     w = np.concatenate([[0.0, 0.0], np.linspace(0.0, 1.0, m - 2)[1:-1], [1.0, 1.0]])
     start, goal = np.asarray(start, float), np.asarray(goal, float)
     return BSpline(_clamped_knots(m), start + w[:, None] * (goal - start), 3)
+
+
+def tool_line_path(
+    arm: Arm, start: np.ndarray, goal: np.ndarray, config: PathConfig, samples: int = 51
+) -> BSpline | None:
+    """A 2-link arm's path along which the tool moves on the straight segment from its start
+    to its goal position, the elbow bent to one side throughout, as a path of `fit_path`'s
+    form: where the tool's speed limit binds, the motion's time is about the tool's path
+    length over its limit, least on that segment. None for other arms, where start and goal
+    bend the elbow to opposite sides, or where the segment leaves the arm's reach."""
+    if arm.n != 2:
+        return None
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    side = np.sign(np.sin(start[1])) or np.sign(np.sin(goal[1])) or 1.0
+    if np.sign(np.sin(goal[1])) not in (0.0, side):
+        return None
+    l1, l2 = arm.lengths
+    ends = joint_positions_np(arm, np.stack([start, goal]))[:, -1]
+    s = np.linspace(0.0, 1.0, samples)[:, None]
+    x, y = ((1 - s) * ends[0] + s * ends[1]).T
+    cos2 = (x**2 + y**2 - l1**2 - l2**2) / (2 * l1 * l2)
+    if np.any(np.abs(cos2) > 1 + 1e-9):
+        return None
+    q2 = side * np.arccos(np.clip(cos2, -1.0, 1.0))
+    q1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+    q = np.unwrap(np.stack([q1, q2], axis=1), axis=0)
+    q += 2 * np.pi * np.round((start - q[0]) / (2 * np.pi))  # the start's own turn
+    if np.max(np.abs(q[-1] - goal)) > 1e-6 or np.max(np.abs(q[0] - start)) > 1e-6:
+        return None  # the segment's joint path ends a turn away from the goal
+    q[0], q[-1] = start, goal
+    guess = Guess(t_f=1.0, q=q, qd=np.gradient(q, s[:, 0], axis=0), tau=np.zeros((samples - 1, 2)))
+    return fit_path(guess, config)
 
 
 def _clamped_knots(m: int) -> np.ndarray:

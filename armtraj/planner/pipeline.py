@@ -88,6 +88,7 @@ from armtraj.planner.path import (
     fit_paths,
     line_path,
     obstacle_gaps,
+    tool_line_path,
 )
 from armtraj.planner.pathopt import PathOptConfig, PathOptimiser
 from armtraj.planner.projection import Projector, knot_speed_ratios, stretched
@@ -149,6 +150,11 @@ class PlannerConfig:
     #: network is asked (`Retimer.speed_bound_guess`: the optimum of a task limited by
     #: speed alone): where it passes the check it is the answer, in either mode
     straight_at_bound: bool = True
+    #: with a tool-speed limit, the path along which the tool moves on a straight segment
+    #: (2-link arms; `tool_line_path`) as one more hypothesis: where that limit binds, the
+    #: fastest motion keeps the tool's path short, which the network (never trained with a
+    #: tool limit) does not know
+    tool_line: bool = True
     #: shortest paths of the rescue's joint-space grid planned as hypotheses too (about 10 ms
     #: for the grid: off by default, the rescue uses it when every hypothesis fails)
     grid_paths: int = 0
@@ -425,7 +431,23 @@ class Planner:
         if self.config.straight and line_free:
             line = line_path(problem.start, problem.goal, self.config.path)
             out.append(Hypothesis("straight", line))
+        if problem.tool_speed_limit is not None and self.config.tool_line:
+            path = tool_line_path(problem.arm, problem.start, problem.goal, self.config.path)
+            if path is not None and problem.body is not None:
+                path = self._out_of_the_body(problem, path)
+            if path is not None:
+                out.append(Hypothesis("tool-line", path))
         return out
+
+    def _out_of_the_body(self, problem: Problem, path: BSpline) -> BSpline | None:
+        """A path that skims the body (the tool's segment often does) bent out of it to the
+        task's clearance, or None where that leaves it cutting the clearance at the
+        clearing's samples (the planner's clearing bends paths out of circles only)."""
+        arm, body, clearance, cfg = problem.arm, problem.body, problem.clearance, self.config.path
+        path = clear_path(path, arm, np.zeros((0, 3)), clearance, cfg, body)
+        q = path(np.linspace(0.0, 1.0, cfg.clear_samples))
+        low = clearance - cfg.clear_tolerance
+        return path if keeps_clearance(arm, q, np.zeros((0, 3)), body, low) else None
 
     def _grid_hypotheses(self, problem: Problem, count: int) -> list[Hypothesis]:
         """Up to ``count`` shortest paths of the rescue's joint-space grid (the straight line
