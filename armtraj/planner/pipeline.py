@@ -12,7 +12,8 @@
    forward pass; heads ordered by the network's own score).
 2. **raw** returns the best-scored head's prediction as it is (its t_f and torques).
    **project** plans several *hypotheses* (paths) and keeps the fastest that passes: every
-   network head, the straight joint-space line where it is free, optionally the shortest
+   network head, the straight joint-space line where it is free, with a tool-speed limit
+   the path that moves the tool straight (`tool_line_path`), optionally the shortest
    paths of a joint-space grid. Each path is fitted with a smooth spline, bent out of the
    circles it cuts (`armtraj.planner.path`) and retimed time-optimally within the torque,
    speed and tool-speed limits (`armtraj.planner.retime`), the straight line first; one
@@ -51,7 +52,7 @@
 
 Every returned trajectory carries a `PlanRecord` (``plan``): its stages' wall times, who
 answered, how many hypotheses were retimed and candidates checked, and which hypothesis won
-(``source``: ``network:K``, ``straight``, ``grid`` or ``rescue``).
+(``source``: ``network:K``, ``straight``, ``tool-line``, ``grid`` or ``rescue``).
 """
 
 from __future__ import annotations
@@ -1260,7 +1261,7 @@ def _over_speed_only(report: FastReport | None) -> float | None:
 class Hypothesis:
     """One path to plan: where it came from, the path, and the guess it was fitted to."""
 
-    source: str  #: "network:K" (head K by score), "straight", "grid" or "guess"
+    source: str  #: "network:K" (head K by score), "straight", "tool-line", "grid" or "guess"
     path: BSpline
     #: projected as it is where the path has no timing within the limits (None: dropped then)
     guess: Guess | None = None

@@ -44,9 +44,9 @@ class PlanRecord:
     rescue_stages: dict[str, float] = field(default_factory=dict)  #: the rescue's own stages
     #: a refined iterate that was not kept, and why (its IPOPT status or the check's reason)
     refine_rejected: str | None = None
-    #: the hypothesis the answer came from ("network:K", "straight", "grid", "rescue", and
-    #: "<one of those>+optimised" for a path `project` optimised; None when no candidate
-    #: answered)
+    #: the hypothesis the answer came from ("network:K", "straight", "tool-line", "grid",
+    #: "rescue", and "<one of those>+optimised" for a path `project` optimised; None when no
+    #: candidate answered)
     source: str | None = None
     hypotheses: int = 0  #: hypotheses (paths) retimed before the first projection
     #: the clearance (m) the answer keeps at its knots where the planner gave way (no way of
