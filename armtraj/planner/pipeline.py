@@ -435,12 +435,12 @@ class Planner:
         if problem.tool_speed_limit is not None and self.config.tool_line:
             path = tool_line_path(problem.arm, problem.start, problem.goal, self.config.path)
             if path is not None and problem.body is not None:
-                path = self._out_of_the_body(problem, path)
+                path = self._bent_off_body(problem, path)
             if path is not None:
                 out.append(Hypothesis("tool-line", path))
         return out
 
-    def _out_of_the_body(self, problem: Problem, path: BSpline) -> BSpline | None:
+    def _bent_off_body(self, problem: Problem, path: BSpline) -> BSpline | None:
         """A path that skims the body (the tool's segment often does) bent out of it to the
         task's clearance, or None where that leaves it cutting the clearance at the
         clearing's samples (the planner's clearing bends paths out of circles only)."""
