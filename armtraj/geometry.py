@@ -47,9 +47,11 @@ class Body:
         table = _bin_maxima(self)
         bins = table.shape[1]
         width = (hi - lo) / bins
-        i0 = np.clip(((x0 - lo) / width).astype(int), 0, bins - 1)
-        i1 = np.clip(((x1 - lo) / width).astype(int), 0, bins - 1)
-        level = np.floor(np.log2(i1 - i0 + 1)).astype(int)
+        # np.minimum / np.maximum and a table of floor(log2): np.clip and np.log2 were half
+        # of it on the check's thousand segments
+        i0 = np.minimum(np.maximum(((x0 - lo) / width).astype(int), 0), bins - 1)
+        i1 = np.minimum(np.maximum(((x1 - lo) / width).astype(int), 0), bins - 1)
+        level = _floor_log2(bins)[i1 - i0]
         return np.maximum(table[level, i0], table[level, i1 - (1 << level) + 1])
 
     def _stationary_points(self, poly: np.ndarray) -> list[float]:
@@ -69,6 +71,12 @@ class Body:
 
 #: Bins of the profile's maximum table (`Body.max_height_between`).
 _PROFILE_BINS = 512
+
+
+@lru_cache(maxsize=1)
+def _floor_log2(bins: int) -> np.ndarray:
+    """floor(log2(k + 1)) for spans of k + 1 of ``bins`` bins: the table's row that covers one."""
+    return np.array([k.bit_length() - 1 for k in range(1, bins + 1)])
 
 
 @lru_cache(maxsize=64)

@@ -201,3 +201,25 @@ def test_sweep_never_passes_what_the_reference_rejects():
     false_passes = [o for o in outcomes if o[0] and not o[1]]
     assert not false_passes
     assert sum(o[1] for o in outcomes) >= 5 and sum(not o[1] for o in outcomes) >= 5
+
+
+def test_the_body_bounds_of_whole_links_and_pieces_are_below_the_exact_gaps():
+    """The check's culling bounds (whole links, and links cut in pieces) never exceed the
+    exact gap of a segment over the body, and the pieces' is the tighter."""
+    from armtraj.check.fastcheck import _body_lower_bound, _profile
+    from armtraj.geometry import _segment_body_gap, hera_body
+
+    body = hera_body()
+    prof = _profile(body)
+    lo, hi = body.x_range
+    rng = np.random.default_rng(5)
+    a = np.column_stack([rng.uniform(lo - 0.1, hi + 0.1, 400), rng.uniform(0.0, 0.3, 400)])
+    b = a + rng.normal(0.0, 0.15, (400, 2))
+    exact = _segment_body_gap(body, a, b)
+    whole = _body_lower_bound(prof, a[:, None], b[:, None], np.zeros(1), 1)[:, 0]
+    pieces = _body_lower_bound(prof, a[:, None], b[:, None], np.zeros(1), 4)[:, 0]
+    over = np.isfinite(exact)
+    assert over.sum() > 200
+    assert np.all(whole[over] <= exact[over] + 1e-15)
+    assert np.all(pieces[over] <= exact[over] + 1e-15)
+    assert np.all(pieces[over] >= whole[over] - 1e-15) and np.any(pieces > whole + 1e-3)

@@ -449,16 +449,21 @@ def _body_lower_bound(prof: _Profile, a, b, margin, pieces: int) -> np.ndarray:
     segment with no point over the extended range."""
     body = prof.body
     lo, hi = body.x_range
-    s = np.linspace(0.0, 1.0, pieces + 1)[:, None]
-    pts = a[..., None, :] + s * (b - a)[..., None, :]  # (..., n, K+1, 2)
-    x, y = pts[..., 0], pts[..., 1]
+    if pieces == 1:  # the whole links (the check's first tier): no pieces to cut
+        x, y = np.stack([a[..., 0], b[..., 0]], -1), np.stack([a[..., 1], b[..., 1]], -1)
+    else:
+        s = np.linspace(0.0, 1.0, pieces + 1)[:, None]
+        pts = a[..., None, :] + s * (b - a)[..., None, :]  # (..., n, K+1, 2)
+        x, y = pts[..., 0], pts[..., 1]
     x0, x1 = np.minimum(x[..., :-1], x[..., 1:]), np.maximum(x[..., :-1], x[..., 1:])
     y0 = np.minimum(y[..., :-1], y[..., 1:])
     m = margin[:, None]
     (_, _, slope_lo), (_, _, slope_hi) = prof.ends
     top = body.max_height_between(x0, x1)
-    top = top + max(0.0, -slope_lo) * np.clip(lo - x0, 0.0, m)
-    top = top + max(0.0, slope_hi) * np.clip(x1 - hi, 0.0, m)
+    if slope_lo < 0:  # the tangents' rise beyond the ends, where they rise
+        top = top - slope_lo * np.clip(lo - x0, 0.0, m)
+    if slope_hi > 0:
+        top = top + slope_hi * np.clip(x1 - hi, 0.0, m)
     relevant = (x1 >= lo - m) & (x0 <= hi + m)
     return np.where(relevant, y0 - top, np.inf).min(axis=-1)
 

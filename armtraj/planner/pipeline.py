@@ -68,6 +68,7 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import BSpline
 
+from armtraj.arm import Arm
 from armtraj.check.certificate import CertifyConfig, proves_disconnected
 from armtraj.check.fastcheck import FastChecker, FastReport
 from armtraj.geometry import circle_gaps, keeps_clearance
@@ -261,19 +262,19 @@ class Planner:
         return self._ocps[structure]
 
     def _checker(self, problem: Problem) -> FastChecker:
-        key = replace(problem.arm, joint_limits=None)
+        key = _without_joint_limits(problem.arm)
         if key not in self._checkers:
             self._checkers[key] = FastChecker(problem.arm, self.param.N)
         return self._checkers[key]
 
     def _retimer(self, problem: Problem) -> Retimer:
-        key = replace(problem.arm, joint_limits=None)
+        key = _without_joint_limits(problem.arm)
         if key not in self._retimers:
             self._retimers[key] = Retimer(problem.arm, self.config.retime)
         return self._retimers[key]
 
     def _path_optimiser(self, problem: Problem) -> PathOptimiser:
-        arm = replace(problem.arm, joint_limits=None)  # the limits are the call's
+        arm = _without_joint_limits(problem.arm)  # the limits are the call's
         key = (arm, len(problem.circles), problem.body)
         if key not in self._path_optimisers:
             self._path_optimisers[key] = PathOptimiser(
@@ -289,7 +290,7 @@ class Planner:
     def _projector(self, problem: Problem) -> Projector:
         # The collocation equations depend on the arm alone: one projector serves every
         # circle count (built from whichever OCP of that arm comes first).
-        key = replace(problem.arm, joint_limits=None)
+        key = _without_joint_limits(problem.arm)
         if key not in self._projectors:
             self._projectors[key] = Projector(self._ocp(Structure.of(problem)))
         return self._projectors[key]
@@ -411,7 +412,7 @@ class Planner:
                 return free, None
             scale[over] *= SQUEEZE_SPEED / speeds[over]
         method = "refined" if mode == "refine" else "projected"
-        cand = replace(_trajectory(projected, method), message=AT_BOUND)
+        cand = _trajectory(projected, method, AT_BOUND)
         report = self._timed_check(problem, cand, stages)
         if not _passed(report):
             return free, None
@@ -881,7 +882,7 @@ class Planner:
             stages["project_s"] = stages.get("project_s", 0.0) + time.perf_counter() - t0
             if residual > 1e-8:
                 return None  # a torque clipped at its limit: not limited by speed alone
-            cand = replace(_trajectory(guess, "refined"), message=SQUEEZED)
+            cand = _trajectory(guess, "refined", SQUEEZED)
             report = self._timed_check(problem, cand, stages)
             tried += 1
             within = guess.t_f <= (1 + self.ocp_config.speed_backoff + SQUEEZED_WITHIN) * bound
@@ -1334,7 +1335,13 @@ def _near_circles(problem: Problem, q: np.ndarray, distance: float) -> Problem:
     return problem if len(keep) == len(problem.circles) else replace(problem, circles=keep)
 
 
-def _trajectory(guess: Guess, method: str) -> Trajectory:
+def _without_joint_limits(arm: Arm) -> Arm:
+    """The arm as the planner's per-arm caches key it: the joint limits are each task's
+    (and the arm itself where it has none: a copy costs more than the lookup)."""
+    return arm if arm.joint_limits is None else replace(arm, joint_limits=None)
+
+
+def _trajectory(guess: Guess, method: str, message: str = "") -> Trajectory:
     N = len(guess.tau)
     return Trajectory(
         t=np.linspace(0.0, guess.t_f, N + 1),
@@ -1343,6 +1350,7 @@ def _trajectory(guess: Guess, method: str) -> Trajectory:
         tau=guess.tau,
         status="ok",
         method=method,
+        message=message,
     )
 
 

@@ -22,7 +22,7 @@ timing of its own path, so the remaining gap comes from the path's error alone.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import reduce
+from functools import lru_cache, reduce
 
 import casadi as ca
 import numpy as np
@@ -146,16 +146,21 @@ class Retimer:
         limit = problem.tool_speed_limit
         if limit is not None and float(np.max(tool2)) * rate**2 > (speed * limit) ** 2:
             return None
-        # each interval's torque: the mean of the path dynamics at four points in it
+        # each interval's torque: the mean of the path dynamics at four points in it, each
+        # term interpolated linearly on the uniform grid (all of them at once)
         t_mid = ((np.arange(N)[:, None] + (np.arange(4) + 0.5) / 4) * h).ravel()
         s_m, sd_m, sdd_m = state(t_mid)
-        terms = np.stack([np.interp(s_m, s_grid, m[:, j]) for m in (a, b, c) for j in range(arm.n)])
+        at = s_m * G
+        k = np.minimum(at.astype(int), G - 1)
+        w = (at - k)[:, None]
+        abc = np.concatenate([a, b, c], axis=1)  # (G + 1, 3n)
+        terms = (abc[k] * (1 - w) + abc[k + 1] * w).T
         n = arm.n
         tau = terms[:n] * sdd_m + terms[n : 2 * n] * sd_m**2 + terms[2 * n :]
         tau = tau.T.reshape(N, 4, n).mean(axis=1)
         if np.any(np.abs(tau) > (1 - self.config.torque_margin) * np.asarray(arm.torque_limit)):
             return None
-        fractions = np.asarray(ca.collocation_points(substeps, "radau"))
+        fractions = _radau_fractions(substeps)
         t_nodes = np.concatenate([[0.0], ((np.arange(N)[:, None] + fractions) * h).ravel()])
         s, sd, _ = state(t_nodes)
         nodes = np.concatenate([problem.start + s[:, None] * travel, sd[:, None] * travel], axis=1)
@@ -230,6 +235,14 @@ class Retimer:
             geometry = (arc, sigma, q, dq, tuple(m.T for m in self._terms(q.T, dq.T, ddq.T)))
         self._last = (path, geometry)
         return geometry
+
+
+@lru_cache(maxsize=8)
+def _radau_fractions(substeps: int) -> np.ndarray:
+    """Where an interval's Radau collocation nodes lie, as fractions of it."""
+    fractions = np.asarray(ca.collocation_points(substeps, "radau"))
+    fractions.flags.writeable = False
+    return fractions
 
 
 def path_terms_function(arm: Arm) -> ca.Function:
