@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from armtraj.arm import joint_positions_np
+from armtraj.arm import joint_positions_np, tool_velocity_np
 from armtraj.problem import Problem
 from armtraj.trajectory import Trajectory
 
@@ -95,6 +95,8 @@ def plot_trajectory(problem: Problem, traj: Trajectory, path: str | Path, title:
                 axes[2].axhline(s * arm.torque_limit[i], color=line.get_color(), ls="--", lw=0.8)
             tau = np.append(traj.tau[:, i], traj.tau[-1, i])
             axes[2].step(traj.t, tau, where="post", color=line.get_color())
+    if len(traj.t) and problem.tool_speed_limit is not None:
+        draw_tool_speed(axes[1], problem, traj)
     axes[0].set_ylabel("angle (rad)")
     axes[1].set_ylabel("speed (rad/s)")
     axes[2].set_ylabel("torque (N m)")
@@ -107,6 +109,19 @@ def plot_trajectory(problem: Problem, traj: Trajectory, path: str | Path, title:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def draw_tool_speed(ax, problem: Problem, traj: Trajectory) -> None:
+    """The tool's speed at the knots and the task's tool-speed limit, on a twin axis (m/s)
+    of the joint-speed panel ``ax``."""
+    speed = np.linalg.norm(tool_velocity_np(problem.arm, traj.q, traj.qd), axis=-1)
+    limit = problem.tool_speed_limit
+    tool = ax.twinx()
+    tool.plot(traj.t, speed, color="k", lw=1, label="tool")
+    tool.axhline(limit, color="k", ls="-.", lw=0.8, label="tool limit")
+    tool.set_ylim(0.0, 1.1 * max(limit, float(speed.max())))
+    tool.set_ylabel("tool (m/s)")
+    tool.legend(fontsize=8, loc="upper right")
 
 
 def plot_paths(
