@@ -700,3 +700,31 @@ def test_the_tool_line_speeds_up_tasks_limited_by_the_tools_speed():
     without = Planner(None, PlannerConfig(fallback=False, tool_line=False))
     ratios = [with_line.plan(t, "project").t_f / without.plan(t, "project").t_f for t in tasks]
     assert max(ratios) < 1.001 and min(ratios) < 0.95
+
+
+def test_a_projection_cutting_only_the_circles_margin_is_cleared_again_before_its_repairs(
+    monkeypatch,
+):
+    """Seed-0 task 83: its first projections come inside a circle's margin, and each was
+    repaired for speed (three more projections and two checks) before the margin round
+    cleared the path again and made them anew (`PlannerConfig.margin_first`): 20
+    projections, 11 without the repairs that are thrown away, and the same t_f."""
+    from armtraj.planner.projection import Projector
+
+    task = get_distribution("hera-reach").samples(0, 84)[83]
+    original, calls = Projector.project, []
+
+    def counted(self, *args, **kwargs):
+        calls.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(Projector, "project", counted)
+    planned = {}
+    for first in (False, True):
+        calls.clear()
+        planner = Planner(None, PlannerConfig(fallback=False, margin_first=first))
+        planned[first] = planner.plan(task, "project"), len(calls)
+    (before, many), (after, few) = planned[False], planned[True]
+    assert after.status == "ok" and verify(task, after).feasible
+    assert after.t_f == pytest.approx(before.t_f, rel=1e-3)
+    assert few <= 0.6 * many

@@ -192,6 +192,11 @@ class PlannerConfig:
     #: path samples of the clearing in those rounds: the first clearing's samples missed
     #: the closest pass, so these are denser
     margin_samples: int = 256
+    #: a first projection whose knots come inside the circles' margin, clear of the circles
+    #: themselves and keeping the body's, goes on to the next margin round before its speed
+    #: repairs (they are made again there); not once the body is in the rounds: seed-0 p95
+    #: over the solved tasks 53.8 -> 48.3 ms, seed 3 58.2 -> 39.1 ms, the same gaps
+    margin_first: bool = True
     #: wall-clock budget (s) of one plan call; the exact fallback gets what is left, and past
     #: it the answer is an honest failure that says so (None: no bound)
     time_budget_s: float | None = 10.0
@@ -986,7 +991,9 @@ class Planner:
         the path is cleared again on denser samples (``margin_samples``: the first clearing's
         missed the closest pass), and in later rounds with each link's and obstacle's target
         raised by what the projection still took off; then retimed and projected
-        (``margin_rounds`` times at most). Returns what `_project` does."""
+        (``margin_rounds`` times at most). With ``margin_first``, a round's first projection
+        that only cuts the circles' margin goes on to the next round before its speed
+        repairs. Returns what `_project` does."""
         arm, circles, body = problem.arm, problem.circles_array, problem.body
         C = len(problem.circles)
         target = np.full((arm.n, C + 1), problem.clearance)  # the circles', then the body's
@@ -998,7 +1005,9 @@ class Planner:
         )
         with_body = False
         for round_ in range(self.config.margin_rounds + 1):
-            projected, cand, report = self._project(problem, retimed, stages, path)
+            first = self.config.margin_first and round_ < self.config.margin_rounds
+            first = first and not with_body
+            projected, cand, report = self._project(problem, retimed, stages, path, first)
             if report is None or report.reason != "clearance":
                 break
             if round_ == self.config.margin_rounds:
@@ -1012,14 +1021,16 @@ class Planner:
                 # aimed a slack beyond: the projection's drift varies from round to round
                 target = target + np.where(short > 0, short + MARGIN_SLACK, 0.0)
             obstacles = C + with_body
-            path = clear_path(
+            cleared = clear_path(
                 path, arm, circles, target[:, :obstacles], dense, body if with_body else None
             )
-            again = self._retimer(problem).retime(problem, path, self.param.N)
+            again = self._retimer(problem).retime(problem, cleared, self.param.N)
             stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
             if again is None:
+                if report is MARGIN_CUT:  # the candidate as it is, repaired and checked
+                    projected, cand, report = self._project(problem, retimed, stages, path)
                 break
-            retimed = again
+            path, retimed = cleared, again
         return projected, cand, report
 
     def _project(
@@ -1028,9 +1039,12 @@ class Planner:
         retimed: Guess,
         stages: dict[str, float],
         path: BSpline | None = None,
+        margin_first: bool = False,
     ):
         """Projection and check of a retimed guess (with one speed repair): the projected
-        guess, its trajectory and the check's report.
+        guess, its trajectory and the check's report; with ``margin_first``, `MARGIN_CUT`
+        where the first projection only cuts the circles' margin at its knots
+        (`_cuts_only_the_circles_margin`), before any repair.
 
         With the ``path`` it was retimed from, a projection whose knots, or the check's
         bound between them, come out over the speed limits, or that clips a torque, retimes
@@ -1047,6 +1061,12 @@ class Planner:
                 problem, retimed, cfg.project_stretch, cfg.project_iterations
             )
             stages["project_s"] = stages.get("project_s", 0.0) + time.perf_counter() - t1
+            if margin_first and round_ == 0:
+                t1 = time.perf_counter()
+                cut = _cuts_only_the_circles_margin(problem, projected.q)
+                stages["check_s"] = stages.get("check_s", 0.0) + time.perf_counter() - t1
+                if cut:
+                    return projected, _trajectory(projected, "projected"), MARGIN_CUT
             slower = None
             if local and residual > 1e-8:
                 # a torque clipped at its limit left the dynamics unmet: less torque around
@@ -1235,6 +1255,25 @@ OUT_OF_BODY_WITHIN = 1.003
 #: How far (m) under the task's clearance a candidate's knots may come: the clearing's own
 #: tolerance (it leaves a path within 0.5 mm of the clearance as it is).
 MARGIN_SLACK = 5e-4
+
+
+#: What `Planner._project` says of a first projection that only cuts the circles' margin
+#: (`PlannerConfig.margin_first`): a margin round's, not the check's (nothing was checked).
+MARGIN_CUT = FastReport(False, "clearance", math.nan, None, None, math.nan, math.nan)
+
+
+def _cuts_only_the_circles_margin(problem: Problem, q: np.ndarray) -> bool:
+    """Whether knots ``q`` come inside the circles' margin while clear of the circles
+    themselves and keeping the body's margin: what a margin round repairs by clearing the
+    path farther out. (A knot inside a circle or the body's margin is left to the check
+    after the speed repairs: measured, margin rounds there mostly bend a doomed path far.)"""
+    if not problem.circles:
+        return False
+    level = problem.clearance - MARGIN_SLACK
+    if not 0.0 <= float(circle_gaps(problem.arm, q, problem.circles_array).min()) < level:
+        return False
+    body = problem.body
+    return body is None or keeps_clearance(problem.arm, q, np.zeros((0, 3)), body, level)
 
 
 def _keeps_margin(problem: Problem, cand: Trajectory) -> bool:
