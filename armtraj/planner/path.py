@@ -200,8 +200,10 @@ def clear_path(
         deepest = need > 0
         deepest[1:] &= need[1:] >= need[:-1]
         deepest[:-1] &= need[:-1] >= need[1:]
-        hit = np.argwhere(deepest)
-        rows, at = np.unique(hit[:, 0], return_inverse=True)
+        hit = np.argwhere(deepest)  # sorted by sample: its distinct samples without a sort
+        new_row = np.empty(len(hit), bool)
+        new_row[0], new_row[1:] = True, hit[1:, 0] != hit[:-1, 0]
+        rows, at = hit[new_row, 0], np.cumsum(new_row) - 1
         grad = circle_grad[rows]  # only where constrained
         if body is not None:
             body_grad = body_gaps_with_gradient(arm, q[rows], body)[1]
@@ -210,8 +212,9 @@ def clear_path(
         G = (B0[hit[:, 0], :, None] * grad[at, hit[:, 1], hit[:, 2], None, :]).reshape(len(hit), -1)
         GW = G @ inverse
         GG = GW @ G.T
-        damping = 1e-6 * float(np.mean(np.diag(GG))) + 1e-12
-        step = GW.T @ np.linalg.solve(GG + damping * np.eye(len(hit)), need[tuple(hit.T)])
+        mean = float(np.add.reduce(np.diagonal(GG))) / len(hit)  # np.mean's sum, without it
+        GG.flat[:: len(hit) + 1] += 1e-6 * mean + 1e-12  # damped in place
+        step = GW.T @ np.linalg.solve(GG, need[tuple(hit.T)])
         # Capped: the linearisation holds only near the path.
         step *= min(1.0, config.clear_step / max(float(np.max(np.abs(step))), 1e-12))
         ctrl[2 : m - 2] += step.reshape(m - 4, -1)
