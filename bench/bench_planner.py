@@ -9,6 +9,9 @@ planner itself. Feasibility is always the reference verifier's; the gap is to th
 multi-start solution (``--starts``), or to the `exact-multistart` results of an `armtraj eval`
 run on the same tasks (``--reference DIR``: the eval's tasks must be this distribution, seed
 and count), which saves solving them twice. Medians and ratios come from this one run.
+Latency is timed twice: each plan call as the reference verifier follows it task by task
+(the latency table: the verifier's memory traffic leaves the next plan a cold cache), and
+the same tasks planned back to back with the fallback off (the loops beside `plan_batch`).
 
     python bench/bench_planner.py --n 200 --seed 0 --reference runs/eval200
     python bench/bench_planner.py --n 200 --seed 7 --starts 8
@@ -92,21 +95,28 @@ class ModeRun:
     batch_each: float
     answers: list[str]  #: who answered (ANSWERS)
     sources: list[str]  #: the hypothesis a candidate answer came from ("None": no candidate)
+    back_to_back: list[float]  #: seconds per task in the loops (fallback off), task by task
 
 
-def loop_against_batch(planner, tasks, mode: str, repeats: int) -> tuple[float, float]:
+def loop_against_batch(planner, tasks, mode: str, repeats: int) -> tuple[float, float, list[float]]:
     """Seconds per task of a loop of `plan` and of one `plan_batch`, alternated ``repeats``
-    times (medians: one pass is at the mercy of whatever else the machine does)."""
-    loop, batch = [], []
+    times (medians: one pass is at the mercy of whatever else the machine does), and each
+    task's plan in the loops (its median): plans back to back, as a batch job calls them,
+    where the latency table's follow the reference verifier (whose memory traffic leaves
+    the next plan a cold cache: 1.4 ms slower at the median on seed 0)."""
+    loop, batch, each = [], [], []
     for _ in range(repeats):
         began = time.perf_counter()
         for p in tasks:
+            t0 = time.perf_counter()
             planner.plan(p, mode)
+            each.append(time.perf_counter() - t0)
         loop.append((time.perf_counter() - began) / len(tasks))
         began = time.perf_counter()
         planner.plan_batch(tasks, mode)
         batch.append((time.perf_counter() - began) / len(tasks))
-    return float(np.median(loop)), float(np.median(batch))
+    per_task = np.median(np.reshape(each, (repeats, len(tasks))), axis=0)
+    return float(np.median(loop)), float(np.median(batch)), per_task.tolist()
 
 
 def main() -> None:
@@ -188,7 +198,7 @@ def main() -> None:
             if check and not check.get("feasible"):
                 viol.append(check.get("reason", ""))
         print(f"{mode}: done", file=sys.stderr, flush=True)
-        loop_each, batch_each = loop_against_batch(bare, tasks, mode, args.repeats)
+        loop_each, batch_each, back_to_back = loop_against_batch(bare, tasks, mode, args.repeats)
         runs[mode] = ModeRun(
             shipped.config.fallback,
             lat,
@@ -199,6 +209,7 @@ def main() -> None:
             batch_each,
             answers,
             sources,
+            back_to_back,
         )
 
     if args.reference is not None:
@@ -231,6 +242,10 @@ def main() -> None:
                 "gap_p95_pct": 100 * pct(gaps, 95),
                 "gap_max_pct": 100 * pct(gaps, 100),
                 "sources": {k: run.sources.count(k) for k in sorted(set(run.sources))},
+                "back_to_back_median_solvable_ms": 1e3
+                * pct([run.back_to_back[i] for i in solvable], 50),
+                "back_to_back_p95_solvable_ms": 1e3
+                * pct([run.back_to_back[i] for i in solvable], 95),
                 "plan_loop_ms_per_task": 1e3 * run.loop_each,
                 "plan_batch_ms_per_task": 1e3 * run.batch_each,
                 "stage_median_ms_without_fallback": {
@@ -270,10 +285,11 @@ def main() -> None:
             f"{r['gap_median_pct']:.2f} | {r['gap_p95_pct']:.2f} | {r['gap_max_pct']:.2f} |"
         )
     print(
-        "| mode | median ms (solved tasks) | p95 ms (solved tasks) | plan loop ms/task | "
-        "plan_batch ms/task | plan_batch plans/s per core | stage medians ms (no fallback) |"
+        "| mode | median ms (solved tasks) | p95 ms (solved tasks) | back to back median / "
+        "p95 ms (solved) | plan loop ms/task | plan_batch ms/task | plan_batch plans/s per "
+        "core | stage medians ms (no fallback) |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         stage = ", ".join(
             f"{k.removesuffix('_s')} {v:.2f}"
@@ -281,7 +297,8 @@ def main() -> None:
         )
         print(
             f"| {r['mode']} | {r['latency_median_solvable_ms']:.1f} | "
-            f"{r['latency_p95_solvable_ms']:.1f} | {r['plan_loop_ms_per_task']:.1f} | "
+            f"{r['latency_p95_solvable_ms']:.1f} | {r['back_to_back_median_solvable_ms']:.1f} / "
+            f"{r['back_to_back_p95_solvable_ms']:.1f} | {r['plan_loop_ms_per_task']:.1f} | "
             f"{r['plan_batch_ms_per_task']:.1f} | {1e3 / r['plan_batch_ms_per_task']:.0f} | "
             f"{stage} |"
         )
