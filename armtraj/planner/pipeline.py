@@ -195,7 +195,7 @@ class PlannerConfig:
     #: a first projection whose knots come inside the circles' margin, clear of the circles
     #: themselves and keeping the body's, goes on to the next margin round before its speed
     #: repairs (they are made again there); not once the body is in the rounds: seed-0 p95
-    #: over the solved tasks 53.8 -> 48.3 ms, seed 3 58.2 -> 39.1 ms, the same gaps
+    #: over the solved tasks 54.8 -> 46.7 ms, seed 3 58.2 -> 39.1 ms, the same gaps
     margin_first: bool = True
     #: wall-clock budget (s) of one plan call; the exact fallback gets what is left, and past
     #: it the answer is an honest failure that says so (None: no bound)
