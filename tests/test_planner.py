@@ -587,6 +587,31 @@ def test_a_refinement_that_sank_into_the_body_is_projected_out_of_it(monkeypatch
     assert solved.t_f <= projected.t_f
 
 
+def test_an_answer_projected_out_of_the_body_within_a_percent_ends_the_refinement(
+    monkeypatch,
+):
+    """Seed-0 task 53: the path of IPOPT's answer without the body's rows, projected out of
+    the body, comes 0.33% over that answer's t_f. That is kept (`OUT_OF_BODY_WITHIN` 1.01; at
+    1.003 IPOPT solved again from inside the body), and the second solve finds no answer
+    faster by as much as 0.05% (on seeds 0, 3 and 5 none did)."""
+    import armtraj.planner.pipeline as pipeline
+
+    problem = get_distribution("hera-reach").samples(0, 54)[53]
+    resolved = []
+    resolve = pipeline.resolve_with_body
+    monkeypatch.setattr(
+        pipeline, "resolve_with_body", lambda *a, **k: resolved.append(1) or resolve(*a, **k)
+    )
+    planner = Planner(None, PlannerConfig(fallback=False))
+    kept = planner.plan(problem, "refine")
+    assert kept.status == "ok" and verify(problem, kept).feasible
+    assert "projected out of the body" in kept.message and not resolved
+    monkeypatch.setattr(pipeline, "OUT_OF_BODY_WITHIN", 1.003)
+    solved = planner.plan(problem, "refine")
+    assert resolved == [1] and solved.status == "ok"
+    assert kept.t_f <= 1.0005 * solved.t_f
+
+
 def test_refine_mode_leaves_a_projection_that_failed_the_check_unrefined(monkeypatch):
     """Benchmark task 22 of hera-reach seed 0 has no solution (the certificate proves it):
     no candidate passes the check, and IPOPT from the most promising one would fail at its

@@ -1247,10 +1247,12 @@ SUSPECT = 1.05
 REFINE_WORTH = 1.1
 
 #: Refine mode: where IPOPT's answer without the body's rows sank into the body, its path
-#: projected out of the body is kept within this factor of its t_f (on the benchmark: 9 of the
-#: 18 such tasks, at most +0.25% over the exact optimum; the other 9 came out 0.5-3% slower
-#: and are solved again with the rows)
-OUT_OF_BODY_WITHIN = 1.003
+#: projected out of the body is kept within this factor of its t_f (the sunk answer is
+#: faster than any that keeps the body's rows). At 1.003, 9 of the benchmark's 18 such
+#: tasks stopped there; at 1.01 IPOPT's second solve from inside the body found no answer
+#: faster by more than 0.045% on seeds 0, 3 and 5 (alternated: refine p95 341 -> 278 ms on
+#: seed 0, 305 -> 267 on seed 3); at 1.03 four seed-0 answers came out up to 2.2% slower
+OUT_OF_BODY_WITHIN = 1.01
 
 #: How far (m) under the task's clearance a candidate's knots may come: the clearing's own
 #: tolerance (it leaves a path within 0.5 mm of the clearance as it is).
