@@ -555,6 +555,20 @@ def test_where_no_way_keeps_the_clearance_the_planner_gives_way_and_says_so():
         PlannerConfig(give_way=(1.0,))
 
 
+def _counting_second_solves(monkeypatch, index: int) -> tuple[Problem, Planner, list]:
+    """Seed-0 hera-reach task ``index``, a planner without the fallback, and a list that
+    grows by one at each IPOPT solve again with the body's rows (`resolve_with_body`)."""
+    import armtraj.planner.pipeline as pipeline
+
+    problem = get_distribution("hera-reach").samples(0, index + 1)[index]
+    resolved: list = []
+    resolve = pipeline.resolve_with_body
+    monkeypatch.setattr(
+        pipeline, "resolve_with_body", lambda *a, **k: resolved.append(1) or resolve(*a, **k)
+    )
+    return problem, Planner(None, PlannerConfig(fallback=False)), resolved
+
+
 def test_a_refinement_that_sank_into_the_body_is_projected_out_of_it(monkeypatch):
     """Benchmark task 162 of hera-reach seed 0: IPOPT's refinement without the body's rows
     sinks into the body's clearance. Its path, planned as a `project` hypothesis, comes within
@@ -563,13 +577,7 @@ def test_a_refinement_that_sank_into_the_body_is_projected_out_of_it(monkeypatch
     come that close, the body's rows are solved for as before."""
     import armtraj.planner.pipeline as pipeline
 
-    problem = get_distribution("hera-reach").samples(0, 163)[162]
-    resolved = []
-    resolve = pipeline.resolve_with_body
-    monkeypatch.setattr(
-        pipeline, "resolve_with_body", lambda *a, **k: resolved.append(1) or resolve(*a, **k)
-    )
-    planner = Planner(None, PlannerConfig(fallback=False))
+    problem, planner, resolved = _counting_second_solves(monkeypatch, 162)
     projected = planner.plan(problem, "refine")
     assert projected.status == "ok" and verify(problem, projected).feasible
     assert "projected out of the body" in projected.message and not resolved
@@ -596,13 +604,7 @@ def test_an_answer_projected_out_of_the_body_within_a_percent_ends_the_refinemen
     faster by as much as 0.05% (on seeds 0, 3 and 5 none did)."""
     import armtraj.planner.pipeline as pipeline
 
-    problem = get_distribution("hera-reach").samples(0, 54)[53]
-    resolved = []
-    resolve = pipeline.resolve_with_body
-    monkeypatch.setattr(
-        pipeline, "resolve_with_body", lambda *a, **k: resolved.append(1) or resolve(*a, **k)
-    )
-    planner = Planner(None, PlannerConfig(fallback=False))
+    problem, planner, resolved = _counting_second_solves(monkeypatch, 53)
     kept = planner.plan(problem, "refine")
     assert kept.status == "ok" and verify(problem, kept).feasible
     assert "projected out of the body" in kept.message and not resolved
