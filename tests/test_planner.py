@@ -371,8 +371,26 @@ def test_answers_keep_the_clearance_at_their_knots(mode):
     assert gap >= problem.clearance - MARGIN_SLACK
     if mode == "refine":
         # The case's optimum bends the elbow up; a refinement of the other mode's candidate
-        # ends 8% slower, and `refine` refines the next hypothesis in another mode too.
+        # ends 8% slower, and `refine` keeps the optimised paths' projections where faster.
         assert traj.t_f <= 1.01 * solve(problem, starts=4).t_f
+
+
+def test_refine_keeps_an_optimised_path_where_ipopt_stays_in_a_slower_basin():
+    """Paper case 2: IPOPT from the projection of the network's path ends in that path's
+    basin, 0.03% over the exact 4-start optimum. The third head's path optimised for its
+    own timing, as `project` plans it, bends the elbow into a basin 2.3% faster: `refine`
+    keeps that answer, as fast as `project`'s, and says why IPOPT's was not kept."""
+    problem = load_case(2)
+    planner = Planner(None, PlannerConfig(fallback=False))
+    kept, projected = planner.plan(problem, "refine"), planner.plan(problem, "project")
+    assert kept.status == "ok" and verify(problem, kept).feasible
+    assert kept.t_f == projected.t_f and kept.plan.source == projected.plan.source
+    assert kept.plan.source.endswith("+optimised") and kept.iterations > 0
+    assert "slower than the projection of" in kept.plan.refine_rejected
+    alone = Planner(None, PlannerConfig(fallback=False, refine_keeps_optimised=False))
+    ipopt = alone.plan(problem, "refine")
+    assert ipopt.status == "ok" and ipopt.method == "refined"
+    assert kept.t_f < 0.98 * ipopt.t_f
 
 
 def test_a_candidate_that_cuts_the_margin_is_cleared_again():
@@ -556,8 +574,10 @@ def test_where_no_way_keeps_the_clearance_the_planner_gives_way_and_says_so():
 
 
 def _counting_second_solves(monkeypatch, index: int) -> tuple[Problem, Planner, list]:
-    """Seed-0 hera-reach task ``index``, a planner without the fallback, and a list that
-    grows by one at each IPOPT solve again with the body's rows (`resolve_with_body`)."""
+    """Seed-0 hera-reach task ``index``, a planner without the fallback that answers with
+    its refinements (not with an optimised path's projection where that is faster), and a
+    list that grows by one at each IPOPT solve again with the body's rows
+    (`resolve_with_body`)."""
     import armtraj.planner.pipeline as pipeline
 
     problem = get_distribution("hera-reach").samples(0, index + 1)[index]
@@ -566,7 +586,8 @@ def _counting_second_solves(monkeypatch, index: int) -> tuple[Problem, Planner, 
     monkeypatch.setattr(
         pipeline, "resolve_with_body", lambda *a, **k: resolved.append(1) or resolve(*a, **k)
     )
-    return problem, Planner(None, PlannerConfig(fallback=False)), resolved
+    config = PlannerConfig(fallback=False, refine_keeps_optimised=False)
+    return problem, Planner(None, config), resolved
 
 
 def test_a_refinement_that_sank_into_the_body_is_projected_out_of_it(monkeypatch):

@@ -34,7 +34,9 @@
    optimum of a task limited by speed alone). Otherwise it warm-starts the exact OCP (a
    solver built once per structure and reused) and runs at most ``refine_iterations`` IPOPT
    iterations; an iterate whose speed bulges over its limit between nodes is stretched and
-   projected like a candidate.
+   projected like a candidate. IPOPT stays in its start's basin: the paths are then
+   optimised as in ``project`` mode, and the projection of one faster than IPOPT's answer
+   is the answer (``refine_keeps_optimised``).
    IPOPT first solves without the body's rows (`solve_body_lazily`); where that answer sinks
    into the body's clearance, its path is planned as a ``project`` hypothesis, and kept
    where it comes within `OUT_OF_BODY_WITHIN` of the sunk answer's t_f; only otherwise
@@ -167,8 +169,13 @@ class PlannerConfig:
     #: project mode: the modes (ways round the circles) whose fastest retimed path is
     #: optimised for its own timing (`PathOptimiser`), each then one more hypothesis: the
     #: network's paths are close to an optimum's, not at it, and what the projection loses is
-    #: mostly the path's shape (refine mode leaves it to IPOPT: measured, no closer, slower)
+    #: mostly the path's shape (refine starts IPOPT from the paths as predicted: from the
+    #: optimised ones it came out slower and farther from the optimum)
     optimise_paths: int = 2
+    #: refine mode: the optimised paths planned as in project mode too, after IPOPT, and
+    #: the answer where one is faster than IPOPT's (IPOPT stays in its start's basin, the
+    #: optimiser can leave it)
+    refine_keeps_optimised: bool = True
     pathopt: PathOptConfig = PathOptConfig()  #: the path optimiser's objective and budget
     #: hypotheses projected and checked at most, in order of their retimed t_f
     projections: int = 3
@@ -177,9 +184,12 @@ class PlannerConfig:
     #: line first) are not timed and no path is optimised; where its projection fails the
     #: check, every hypothesis is planned (None: always every one)
     speed_bound_room: float | None = 0.003
-    #: refine mode: local optima (modes) refined at most, the winner's and the next
-    #: hypotheses' in other modes (a refinement cannot leave its start's mode)
-    refine_modes: int = 2
+    #: refine mode: local optima (modes) refined by IPOPT at most, the winner's and the next
+    #: hypotheses' in other modes (a refinement cannot leave its start's mode); 1: other
+    #: modes only through the optimised paths (`refine_keeps_optimised`), which found the
+    #: faster answer on 35 of 600 benchmark tasks where a second refinement had found it
+    #: on 3, at a fifth of refine's p95
+    refine_modes: int = 1
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
     #: before those: rounds that retime the path with its speed (torque) limits lowered where
@@ -654,8 +664,9 @@ class Planner:
         retimed (the straight line first, and none after one timed near the speed bound,
         `speed_bound_room`, while ``bounded``); then, in order of retimed t_f, projected and
         checked (at most ``projections``) while the next could be faster than the fastest
-        that passed; in refine mode the winner, where one passed, is refined, and so are the
-        next in other modes (`_refined_other_modes`)."""
+        that passed; in refine mode the winner, where one passed, is refined (and the next in
+        other modes, `_refined_other_modes`, up to ``refine_modes``), and the optimised paths
+        are projected where faster (`_or_optimised`)."""
         t0 = time.perf_counter()
         retimer = self._retimer(problem)
         room = self.config.speed_bound_room
@@ -721,19 +732,65 @@ class Planner:
         # none passed: go on from the most promising hypothesis
         projected, found = best or first
         found = replace(found, tried=len(done))
-        if mode != "refine" or best is None:
+        if mode != "refine":
+            return found
+        if best is None:
             # None passed: IPOPT from a projection that fails the check failed on all 29
             # such refinements of the benchmark (27 at its iteration cap, 250-510 ms each);
-            # the certificate, the rescue and the fallback follow
-            return found
+            # the optimised paths, then the certificate, the rescue and the fallback follow
+            return found if bounded else self._or_optimised(problem, timed, found, retimed, stages)
         squeezed = self._squeezed(problem, projected, found, stages)
         if squeezed is not None:
             return squeezed  # at the speed bound: nothing for IPOPT to find
         refined = self._refined(problem, projected, found, stages)
         predicted = [h.guess.t_f for h in hypotheses if h.source.startswith("network")]
-        if refined.trajectory.t_f <= SUSPECT * min(predicted, default=math.inf):
-            return refined  # as fast as the network expected an optimum to be
-        return self._refined_other_modes(problem, timed, done, winner, refined, retimed, stages)
+        if self.config.refine_modes > 1 and refined.trajectory.t_f > SUSPECT * min(
+            predicted, default=math.inf
+        ):
+            # slower than the network expected an optimum to be: other modes refined too
+            refined = self._refined_other_modes(
+                problem, timed, done, winner, refined, retimed, stages
+            )
+        if bounded or not self.config.refine_keeps_optimised:
+            return refined
+        return self._or_optimised(problem, timed, refined, retimed, stages)
+
+    def _or_optimised(
+        self,
+        problem: Problem,
+        timed: list[tuple[Timing | None, BSpline, Hypothesis]],
+        answer: _Candidate,
+        hypotheses: int,
+        stages: dict[str, float],
+    ) -> _Candidate:
+        """Refine mode: ``answer`` or, where it passes and is faster, the projection of a
+        path optimised for its own timing, as `project` mode plans it
+        (`_with_optimised_paths` on the same ``timed`` hypotheses). IPOPT stays in its
+        start's basin, and the optimiser can reach a faster one (paper case 2: 2.3% faster
+        than IPOPT's answer), and refine's answer is then not slower than project's. An
+        optimised path is projected only while its retimed t_f, stretched as the
+        projection stretches it, is below the answer's (a projection keeps the retimed
+        t_f, up to that stretch and its repairs)."""
+        items = self._with_optimised_paths(problem, timed, stages)
+        best, tried = answer, answer.tried
+        for item in items:  # in order of retimed t_f
+            timing, _, hyp = item
+            if timing is None or (
+                best.passed and timing.t_f * self.config.project_stretch >= best.trajectory.t_f
+            ):
+                break
+            if not hyp.source.endswith("+optimised"):
+                continue  # planned already
+            _, found = self._projected(problem, item, hypotheses, stages)
+            tried += 1
+            if found.passed and (not best.passed or found.trajectory.t_f < best.trajectory.t_f):
+                why = (
+                    f"slower than the projection of {hyp.source}'s path"
+                    if answer.passed
+                    else "no projection of the paths as predicted passed the check"
+                )
+                best = replace(found, iterations=answer.iterations, refine_rejected=why)
+        return replace(best, tried=tried)
 
     def _with_optimised_paths(
         self, problem: Problem, timed: list[tuple], stages: dict[str, float]
@@ -769,7 +826,7 @@ class Planner:
             if faster is not None and faster.t_f < timing.t_f:
                 hypothesis = Hypothesis(f"{hyp.source}+optimised", optimised, hyp.guess)
                 better.append((faster, optimised, hypothesis))
-        stages["optimise_s"] = time.perf_counter() - t0
+        stages["optimise_s"] = stages.get("optimise_s", 0.0) + time.perf_counter() - t0
         return sorted(timed + better, key=lambda item: math.inf if item[0] is None else item[0].t_f)
 
     def _cleared_and_timed(
