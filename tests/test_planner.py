@@ -635,6 +635,40 @@ def test_an_answer_projected_out_of_the_body_within_a_percent_ends_the_refinemen
     assert kept.t_f <= 1.0005 * solved.t_f
 
 
+def test_the_second_solve_with_the_bodys_rows_starts_from_the_plan_out_of_the_body(
+    monkeypatch,
+):
+    """Seed-0 task 86: IPOPT's answer without the body's rows sinks into the body, and its
+    path projected out of the body comes more than 1% slower, so IPOPT solves again with the
+    rows. It starts from that plan, which keeps the body's clearance, not from the sunk
+    answer inside the body, and ends 0.7% faster than from there."""
+    import armtraj.planner.pipeline as pipeline
+
+    problem, planner, resolved = _counting_second_solves(monkeypatch, 86)
+    starts = []
+    resolve = pipeline.resolve_with_body
+    monkeypatch.setattr(
+        pipeline,
+        "resolve_with_body",
+        lambda ocp_of, task, first, start=None: (
+            starts.append(start) or resolve(ocp_of, task, first, start)
+        ),
+    )
+    planned = planner.plan(problem, "refine")
+    assert planned.status == "ok" and verify(problem, planned).feasible
+    assert len(starts) == 1 and starts[0] is not None
+    assert body_gaps(problem.arm, starts[0].q, problem.body).min() >= (
+        problem.clearance - MARGIN_SLACK
+    )
+    monkeypatch.setattr(
+        pipeline,
+        "resolve_with_body",
+        lambda ocp_of, task, first, start=None: resolve(ocp_of, task, first),
+    )
+    inside = planner.plan(problem, "refine")
+    assert inside.status == "ok" and planned.t_f < 0.997 * inside.t_f
+
+
 def test_refine_mode_leaves_a_projection_that_failed_the_check_unrefined(monkeypatch):
     """Benchmark task 22 of hera-reach seed 0 has no solution (the certificate proves it):
     no candidate passes the check, and IPOPT from the most promising one would fail at its

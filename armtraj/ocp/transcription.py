@@ -600,13 +600,15 @@ def resolve_with_body(
     ocp_of: Callable[[Structure], MinTimeOCP],
     problem: Problem,
     first: OCPSolution,
+    start: Guess | None = None,
     **solve: Any,
 ) -> tuple[MinTimeOCP, OCPSolution]:
     """`solve_body_lazily`'s second solve: the task with its body's rows, warm from the
-    answer ``first`` without them, which sank into the body; its iterations and time count
-    both solves."""
+    answer ``first`` without them, which sank into the body, or from ``start`` where given
+    (a guess out of the body); its iterations and time count both solves."""
     ocp = ocp_of(Structure.of(problem))
-    start = replace(first.warm_guess(), nodes=first.nodes)
+    if start is None:
+        start = replace(first.warm_guess(), nodes=first.nodes)
     again = ocp.solve(problem, start, **solve)
     spent = first.trajectory.solve_time_s + again.trajectory.solve_time_s
     both = first.trajectory.iterations + again.trajectory.iterations
