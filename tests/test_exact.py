@@ -215,6 +215,23 @@ def test_the_grid_path_keeps_the_clearance_at_its_nodes_or_there_is_none(arm, wa
     assert grid_path(replace(problem, clearance=0.5), cfg) is None  # no way keeps 0.5 m
 
 
+def test_seed_paths_are_found_only_as_far_as_they_are_asked_for(case1, monkeypatch):
+    """Paper case 1 with a circle on the straight line: one seed path is the grid's
+    shortest, found without the via points' paths (the rescue asks for one); more are the
+    same paths in the same order, the first among them."""
+    import armtraj.ocp.seeds as seeds
+
+    blocked = replace(case1, circles=((-0.09, 0.18, 0.02),))  # on link 2 halfway
+    vias = []
+    via_points = seeds._via_points
+    monkeypatch.setattr(seeds, "_via_points", lambda *a: vias.append(1) or via_points(*a))
+    (first,) = seed_paths(blocked, SeedConfig(), 1)
+    assert not vias and len(first) > 2  # through the grid, round the circle
+    more = seed_paths(blocked, SeedConfig(), 4)
+    assert vias and len(more) == 4
+    np.testing.assert_array_equal(more[0], first)
+
+
 def test_seeds_keep_to_the_tool_speed_limit(case1):
     path = seed_paths(case1, SeedConfig(), 1)[0]
     free = path_guess(case1, path, 50, SeedConfig())

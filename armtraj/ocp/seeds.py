@@ -9,6 +9,7 @@ obstacle region in joint space. Paths are resampled onto the OCP grid with a tim
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,43 +166,54 @@ def grid_path(problem: Problem, cfg: SeedConfig) -> np.ndarray | None:
 
 def seed_paths(problem: Problem, cfg: SeedConfig, limit: int) -> list[np.ndarray]:
     """Up to ``limit`` distinct joint-space polylines from start to goal, best first."""
+    return list(itertools.islice(iter_seed_paths(problem, cfg), limit))
+
+
+def iter_seed_paths(problem: Problem, cfg: SeedConfig) -> Iterator[np.ndarray]:
+    """`seed_paths` one at a time, each found only when asked for: the straight line where
+    it keeps the clearance, the grid's shortest path, the shortest through a free point on
+    either side of each circle, then fixed elbow detours. The grid is built only once a
+    path after the straight line is asked for, the via points once one after the grid's
+    shortest: the rescue and the planner's grid hypothesis take one path."""
     start, goal = np.asarray(problem.start), np.asarray(problem.goal)
     straight = np.stack([start, goal])
     line = start + np.linspace(0, 1, 60)[:, None] * (goal - start)
     line_free = keeps_clearance(
         problem.arm, line, problem.circles_array, problem.body, problem.clearance
     )
-    paths: list[np.ndarray] = [straight] if line_free else []
-    if len(paths) >= limit:
-        return paths
+    paths: list[np.ndarray] = []
+    if line_free:
+        paths.append(straight)
+        yield straight
     grid = JointGrid(problem, cfg)
-    src, dst = grid.nearest_free(start), grid.nearest_free(goal)
-    candidates: list[np.ndarray] = []
-    if src is not None and dst is not None:
-        best = grid.shortest(src, dst)
-        if best is not None and not line_free:
-            candidates.append(best)
-        for via in _via_points(problem, grid):
-            a, b = grid.shortest(src, via), grid.shortest(via, dst)
-            if a is not None and b is not None:
-                candidates.append(a + b[1:])
-    for cells in candidates:
+    for cells in _grid_candidates(problem, grid, line_free):
         poly = np.concatenate([[start], grid.points[cells], [goal]])
         if not any(_same_path(poly, p) for p in paths):
             paths.append(poly)
-        if len(paths) >= limit:
-            return paths
+            yield poly
     # Deterministic elbow detours fill the rest (also the fallback when the grid is blocked).
     mid = 0.5 * (start + goal)
     for amp in (0.6, -0.6, 1.2, -1.2, 0.3, -0.3):
-        if len(paths) >= limit:
-            break
         via = mid.copy()
         via[1:] += amp
         paths.append(np.stack([start, via, goal]))
-    if not paths:
-        paths.append(straight)
-    return paths[:limit]
+        yield paths[-1]
+
+
+def _grid_candidates(problem: Problem, grid: JointGrid, line_free: bool) -> Iterator[list[int]]:
+    """The grid's cell paths from start to goal: its shortest (unless the straight line is
+    free), then the shortest through each via point (`_via_points`), found lazily."""
+    start, goal = np.asarray(problem.start), np.asarray(problem.goal)
+    src, dst = grid.nearest_free(start), grid.nearest_free(goal)
+    if src is None or dst is None:
+        return
+    best = grid.shortest(src, dst)
+    if best is not None and not line_free:
+        yield best
+    for via in _via_points(problem, grid):
+        a, b = grid.shortest(src, via), grid.shortest(via, dst)
+        if a is not None and b is not None:
+            yield a + b[1:]
 
 
 def _via_points(problem: Problem, grid: JointGrid) -> list[int]:

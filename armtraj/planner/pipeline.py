@@ -60,6 +60,7 @@ answered, how many hypotheses were retimed and candidates checked, and which hyp
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -77,7 +78,7 @@ from armtraj.check.fastcheck import FastChecker, FastReport
 from armtraj.geometry import circle_gaps, keeps_clearance
 from armtraj.ocp.exact import solve
 from armtraj.ocp.homotopy import same_mode, signature
-from armtraj.ocp.seeds import SeedConfig, grid_path, path_guess, seed_paths
+from armtraj.ocp.seeds import SeedConfig, grid_path, iter_seed_paths, path_guess, seed_paths
 from armtraj.ocp.structure import OCPConfig, Structure
 from armtraj.ocp.transcription import (
     MinTimeOCP,
@@ -473,12 +474,14 @@ class Planner:
         if count < 1:
             return []
         seeds = self.config.rescue or SeedConfig()
-        out = []
-        for waypoints in seed_paths(problem, seeds, count + 1):
+        out: list[Hypothesis] = []
+        for waypoints in itertools.islice(iter_seed_paths(problem, seeds), count + 1):
             if len(waypoints) > 2 or not self.config.straight:
                 guess = path_guess(problem, waypoints, self.param.N, seeds)
                 out.append(Hypothesis("grid", fit_path(guess, self.config.path), guess))
-        return out[:count]
+                if len(out) == count:
+                    break  # the next path is not looked for
+        return out
 
     def _cleared(self, problem: Problem, path: BSpline) -> BSpline:
         return clear_path(
