@@ -190,6 +190,15 @@ def clear_path(
 
     if np.all(gaps_of(basis @ ctrl)[0] >= low):
         return path  # most paths: clear already, no gradient needed
+    if body is None:  # the circles alone: each step one compiled call
+        step = _clearing_step(arm, len(circles), tuple(path.t), config)
+        for _ in range(config.clear_iterations):
+            moved, active = step(ctrl, circles.T, clearance.ravel())
+            if not active:
+                break
+            ctrl = moved
+        return BSpline(path.t, ctrl, 3)
+    # with the body (its gaps and their gradients from a root search per link), in numpy
     inverse = _bending_inverse(m, ctrl.shape[1], config.clear_stiffness)
     for _ in range(config.clear_iterations):
         q = basis @ ctrl
@@ -266,6 +275,112 @@ def _circle_kernel(arm: Arm, circles: int, samples: int) -> BufferedFunction:
     Q, C = ca.MX.sym("q", n, samples), ca.MX.sym("circles", 3, circles)
     outputs = one.map(samples)(Q, ca.repmat(C, 1, samples))
     return BufferedFunction(compiled(ca.Function(f"circle_gaps_{samples}", [Q, C], outputs)))
+
+
+@lru_cache(maxsize=64)
+def _clearing_step(
+    arm: Arm, circles: int, knots: tuple[float, ...], config: PathConfig
+) -> BufferedFunction:
+    """One Gauss-Newton step of `clear_path` against ``circles`` circles alone, compiled:
+    ``(ctrl (m x n), circles (3 x C), clearance (n C, link-major)) -> (ctrl after the step,
+    whether any gap was short of the clearance by more than the tolerance)``; the step is
+    taken only where one was (the loop stops where it was not).
+
+    The same step as the loop's with the body, in its primal form: with G the rows of the
+    deepest samples, W the inverse of the bending metric and d the damping,
+    W G^T (G W G^T + d I)^-1 need = (G^T G + d W^-1)^-1 G^T need. G^T G and G^T need are
+    sums over the samples of each sample's rows (its basis row, four coefficients wide,
+    times its gaps' gradients), so one function per sample is mapped over them and a
+    constant sparse scatter adds them up; the system is banded (cubic B-splines, second
+    differences) and solved by a banded Cholesky. The damping, 1e-6 times the mean of
+    diag(G W G^T), uses that a row's entry there is its sample's basis row's W-norm times
+    its gap gradient's squared norm. In the last digits it is not the loop's arithmetic:
+    on paths the clearing cannot take out of a circle (dropped after it) the iterates drift
+    apart."""
+    n, C, S = arm.n, circles, config.clear_samples
+    m = len(knots) - 4
+    F, M = m - 4, m * n
+    basis = _basis_at(knots, S)
+    first = np.minimum([int(np.flatnonzero(row)[0]) for row in basis], m - 4)
+    window = np.stack([basis[i, f : f + 4] for i, f in enumerate(first)])  # S x 4
+    bending = np.diff(np.eye(m), 2, axis=0)[:, 2 : m - 2]
+    metric = bending.T @ bending + config.clear_stiffness * np.eye(F)
+    B0 = basis[:, 2 : m - 2]
+    leverage = np.einsum("if,fg,ig->i", B0, np.linalg.inv(metric), B0)
+
+    # one sample: its shortfalls, and its rows' sums where it is the deepest of a stretch
+    q, centres, clear = ca.SX.sym("q", n), ca.SX.sym("circles", 3, C), ca.SX.sym("clear", n * C)
+    before, after, b = ca.SX.sym("before", n * C), ca.SX.sym("after", n * C), ca.SX.sym("b", 4)
+    gap = ca.vertcat(*link_circle_gaps(arm.model.joint_positions(q), centres))
+    short = clear - gap
+    deepest = (short > 0) * (short >= before) * (short >= after)
+    jac = ca.jacobian(gap, q)
+    rows = jac * ca.repmat(deepest, 1, n)
+    outer, push = ca.mtimes(rows.T, jac), ca.mtimes(rows.T, short)
+    shortfall = ca.Function("shortfall", [q, centres, clear], [short])
+    sums = ca.Function(
+        "sample_sums",
+        [q, centres, clear, before, after, b],
+        [
+            ca.vec(ca.kron(ca.mtimes(b, b.T), outer)),
+            ca.kron(b, push),
+            ca.sum1(ca.sum2(rows * jac)),
+            ca.sum1(deepest),
+        ],
+    )
+    # the scatter of sample i's (4n x 4n) block and 4n push into the full (m n) system
+    a_rows, a_cols, p_rows, p_cols = [], [], [], []
+    for i, f in enumerate(first):
+        for u in range(4 * n):
+            row = f * n + u
+            p_rows.append(row)
+            p_cols.append(4 * n * i + u)
+            for v in range(4 * n):
+                a_rows.append((f * n + v) * M + row)  # column-major vec of the full system
+                a_cols.append(16 * n * n * i + 4 * n * v + u)
+    scatter = ca.DM(ca.Sparsity.triplet(M * M, 16 * n * n * S, a_rows, a_cols), 1.0)
+    gather = ca.DM(ca.Sparsity.triplet(M, 4 * n * S, p_rows, p_cols), 1.0)
+
+    ctrl = ca.MX.sym("ctrl", m, n)
+    circ, level = ca.MX.sym("circles", 3, C), ca.MX.sym("clearance", n * C)
+    qs = ca.mtimes(ca.DM(basis), ctrl).T  # n x S
+    every = [qs, ca.repmat(circ, 1, S), ca.repmat(level, 1, S)]
+    shorts = shortfall.map(S)(*every)  # n C x S
+    edge = ca.DM.ones(n * C, 1) * -np.inf
+    before_, after_ = ca.horzcat(edge, shorts[:, :-1]), ca.horzcat(shorts[:, 1:], edge)
+    blocks, pushes, norms, count = sums.map(S)(*every, before_, after_, ca.DM(window.T))
+    free = slice(2 * n, (m - 2) * n)
+    system = ca.reshape(ca.mtimes(scatter, ca.vec(blocks)), M, M)[free, free]
+    rhs = ca.mtimes(gather, ca.vec(pushes))[free]
+    damping = 1e-6 * ca.mtimes(norms, ca.DM(leverage)) / ca.fmax(ca.sum2(count), 1) + 1e-12
+    system = system + damping * ca.DM(np.kron(metric, np.eye(n)))
+    step = _banded_solve(F * n, 4 * n - 1)(system, rhs)
+    step = step * ca.fmin(1, config.clear_step / ca.fmax(ca.mmax(ca.fabs(step)), 1e-12))
+    active = ca.mmax(shorts) > config.clear_tolerance
+    step = ca.if_else(active, step, ca.MX.zeros(F * n))
+    moved = ctrl + ca.vertcat(ca.MX.zeros(2, n), ca.reshape(step, n, F).T, ca.MX.zeros(2, n))
+    name = f"clearing_step_{n}_{C}_{S}_{m}"
+    return BufferedFunction(compiled(ca.Function(name, [ctrl, circ, level], [moved, active])))
+
+
+def _banded_solve(size: int, band: int) -> ca.Function:
+    """``(K (size x size), b) -> K^-1 b`` for a symmetric positive definite K whose entries
+    beyond ``band`` off the diagonal are zero: a Cholesky factorisation within the band."""
+    K, b = ca.SX.sym("K", size, size), ca.SX.sym("b", size)
+    L: dict[tuple[int, int], ca.SX] = {}
+    for i in range(size):
+        for j in range(max(0, i - band), i + 1):
+            s = K[i, j] - sum((L[i, k] * L[j, k] for k in range(max(0, i - band), j)), ca.SX(0))
+            L[i, j] = ca.sqrt(s) if i == j else s / L[j, j]
+    y: list[ca.SX] = []
+    for i in range(size):
+        below = sum((L[i, k] * y[k] for k in range(max(0, i - band), i)), ca.SX(0))
+        y.append((b[i] - below) / L[i, i])
+    x: list[ca.SX] = [ca.SX(0)] * size
+    for i in reversed(range(size)):
+        above = sum((L[k, i] * x[k] for k in range(i + 1, min(size, i + band + 1))), ca.SX(0))
+        x[i] = (y[i] - above) / L[i, i]
+    return ca.Function("banded_solve", [K, b], [ca.vertcat(*x)])
 
 
 @lru_cache(maxsize=16)
