@@ -308,52 +308,69 @@ def test_the_clearings_compiled_circle_gaps_are_numpys(links):
     np.testing.assert_allclose(grad, expected_grad, atol=1e-12)
 
 
-@pytest.mark.parametrize("links, circles", [(2, 1), (2, 3), (3, 2)])
-def test_the_clearings_compiled_step_is_the_least_bending_step(links, circles):
-    """One compiled Gauss-Newton step of `clear_path` (the circles alone) against the step
-    written out here from its definition: the deepest sample of each violated stretch, each
-    a row (its basis row times its gap's gradient), W G^T (G W G^T + d I)^-1 need with W the
-    inverse bending metric and d 1e-6 times the mean of diag(G W G^T), capped at
-    `clear_step`."""
+@pytest.mark.parametrize(
+    "links, circles, body",
+    [(2, 1, False), (2, 3, False), (3, 2, False), (2, 1, True), (2, 0, True)],
+)
+def test_the_clearings_compiled_step_is_the_least_bending_step(links, circles, body):
+    """One compiled Gauss-Newton step of `clear_path` against the step written out here
+    from its definition: the deepest sample of each violated stretch of each link's gap to
+    each circle (and to the body), each a row (its basis row times its gap's gradient),
+    W G^T (G W G^T + d I)^-1 need with W the inverse bending metric and d 1e-6 times the
+    mean of diag(G W G^T), capped at `clear_step`."""
     from scipy.interpolate import BSpline
 
     from armtraj.arm import joint_positions_np
-    from armtraj.planner.path import _basis_at, _bending_inverse, _clamped_knots, _clearing_step
+    from armtraj.geometry import Body, body_gaps_with_gradient
+    from armtraj.planner.path import _basis_at, _body_rows, _clamped_knots, _clearing_step
 
     arm, cfg, m = arm_of(links), PathConfig(), 16
     rng = np.random.default_rng(links + circles)
     ctrl = np.linspace(rng.uniform(-1, 1, links), rng.uniform(-1, 1, links), m)
     ctrl[2:-2] += rng.normal(0.0, 0.1, (m - 4, links))
     path = BSpline(_clamped_knots(m), ctrl, 3)
+    basis = _basis_at(tuple(path.t), cfg.clear_samples)
+    q = basis @ ctrl
     # circles on the path's poses (a link's end a few mm inside each): cut by the path
     poses = joint_positions_np(arm, path(rng.uniform(0.2, 0.8, circles)))
     centres = [pose[-1] + rng.normal(0.0, 0.004, 2) for pose in poses]
-    obstacles = np.array([[x, y, 0.02] for x, y in centres])
-    clearance = np.full((links, circles), 0.005)
+    obstacles = np.array([[x, y, 0.02] for x, y in centres]).reshape(-1, 3)
+    clearance = np.full((links, circles + body), 0.005)
+    gaps, grad = circle_gaps_with_gradient(arm, q, obstacles)  # (S, n, C [, n])
+    rows = ()
+    if body:  # a flat top through the middle of the tool's heights: cut by the path
+        tool_y = joint_positions_np(arm, q)[:, -1, 1]
+        top = Body(poly=(float(np.median(tool_y)),), x_range=(-2.0, 2.0))
+        body_gap, body_grad = body_gaps_with_gradient(arm, q, top)
+        body_gap[0] = np.inf  # as where a link has no point over the body's x range
+        gaps = np.concatenate([gaps, body_gap[..., None]], axis=-1)
+        grad = np.concatenate([grad, body_grad[:, :, None, :]], axis=2)
+        rows = _body_rows(arm, q, top, body_gap, clearance[:, -1])
 
-    step = _clearing_step(arm, circles, tuple(path.t), cfg)
-    moved, active = step(ctrl, obstacles.T, clearance.ravel())
+    step = _clearing_step(arm, circles, body, tuple(path.t), cfg)
+    levels = np.append(clearance[:, :circles].ravel(), clearance[:, circles:].ravel())
+    moved, active = step(ctrl, obstacles.T, levels, *rows)
     assert active
 
-    basis = _basis_at(tuple(path.t), cfg.clear_samples)
-    gaps, grad = circle_gaps_with_gradient(arm, basis @ ctrl, obstacles)  # (S, n, C [, n])
     need = clearance - gaps
     deepest = need > 0
     deepest[1:] &= need[1:] >= need[:-1]
     deepest[:-1] &= need[:-1] >= need[1:]
     hit = np.argwhere(deepest)
     G = np.stack([np.kron(basis[i, 2 : m - 2], grad[i, link, c]) for i, link, c in hit])
-    W = _bending_inverse(m, links, cfg.clear_stiffness)
+    bending = np.diff(np.eye(m), 2, axis=0)[:, 2 : m - 2]
+    metric = bending.T @ bending + cfg.clear_stiffness * np.eye(m - 4)
+    W = np.kron(np.linalg.inv(metric), np.eye(links))
     GWG = G @ W @ G.T
     damping = 1e-6 * np.trace(GWG) / len(hit) + 1e-12
     expected = W @ G.T @ np.linalg.solve(GWG + damping * np.eye(len(hit)), need[tuple(hit.T)])
     expected *= min(1.0, cfg.clear_step / np.max(np.abs(expected)))
-    np.testing.assert_allclose(
-        moved[2 : m - 2], ctrl[2 : m - 2] + expected.reshape(m - 4, links), atol=1e-10
-    )
+    free = ctrl[2 : m - 2] + expected.reshape(m - 4, links)
+    np.testing.assert_allclose(moved[2 : m - 2], free, atol=1e-10)
     np.testing.assert_array_equal(moved[[0, 1, -2, -1]], ctrl[[0, 1, -2, -1]])
     # where every gap is within the tolerance of the clearance, no step
-    still, idle = step(ctrl, obstacles.T, np.full(links * circles, -1.0))
+    far = () if not body else (np.full_like(rows[0], np.inf), rows[1])  # no point over it
+    still, idle = step(ctrl, obstacles.T, np.full(levels.shape, -1.0), *far)
     assert not idle
     np.testing.assert_array_equal(still, ctrl)
 

@@ -160,74 +160,53 @@ def clear_path(
     circles = np.asarray(circles, float).reshape(-1, 3)
     if not (len(circles) or body is not None) or config.clear_iterations == 0:
         return path
-    m = len(path.c)
     basis = _basis_at(tuple(path.t), config.clear_samples)
-    B0 = basis[:, 2 : m - 2]  # the free coefficients' columns
     ctrl = np.array(path.c, float)
-    obstacles = len(circles) + (body is not None)
-    clearance = np.broadcast_to(np.asarray(clearance, float), (arm.n, obstacles))
+    C = len(circles)
+    clearance = np.broadcast_to(np.asarray(clearance, float), (arm.n, C + (body is not None)))
     low = clearance - config.clear_tolerance
-    # the body's gaps exactly only where they may be short of the clearance: elsewhere a
-    # bound above it says all the clearing needs (its exact root search is the costly part)
-    below = clearance[:, -1] if body is not None else None
-    # the circles' gaps and their gradients at every sample in one compiled call (numpy's
-    # small-array calls were a third of a `project` plan)
-    kernel = _circle_kernel(arm, len(circles), len(basis)) if len(circles) else None
-
-    def gaps_of(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every link's gap to every obstacle (S, n, C [+ 1]) and the circles' gradients
-        (S, n links, C, n joints)."""
-        S, n, C = len(q), arm.n, len(circles)
-        gaps, grad = np.zeros((S, n, 0)), np.zeros((S, n, 0, n))
-        if kernel is not None:
-            gaps, grad = kernel(q.T, circles.T)
-            gaps = gaps.T.reshape(S, n, C)
-            grad = grad.T.reshape(S, n, n, C).transpose(0, 2, 3, 1)
-        if body is not None:
-            body_gap = body_gaps_below(arm, q, body, below)
-            gaps = np.concatenate([gaps, body_gap[..., None]], axis=-1)
-        return gaps, grad
-
-    if np.all(gaps_of(basis @ ctrl)[0] >= low):
+    q = basis @ ctrl
+    # the circles' gaps at every sample in one compiled call; the body's exactly only where
+    # they may be short of the clearance (elsewhere a bound above it is all the clearing
+    # needs: its exact root search is the costly part)
+    circle_gaps_ = _circle_kernel(arm, C, len(basis))(q.T, circles.T)[0] if C else np.zeros(0)
+    body_gap = body_gaps_below(arm, q, body, clearance[:, -1]) if body is not None else None
+    if (not C or np.all(circle_gaps_.T.reshape(-1, arm.n, C) >= low[:, :C])) and (
+        body_gap is None or np.all(body_gap >= low[:, -1])
+    ):
         return path  # most paths: clear already, no gradient needed
-    if body is None:  # the circles alone: each step one compiled call
-        step = _clearing_step(arm, len(circles), tuple(path.t), config)
-        for _ in range(config.clear_iterations):
-            moved, active = step(ctrl, circles.T, clearance.ravel())
-            if not active:
-                break
-            ctrl = moved
-        return BSpline(path.t, ctrl, 3)
-    # with the body (its gaps and their gradients from a root search per link), in numpy
-    inverse = _bending_inverse(m, ctrl.shape[1], config.clear_stiffness)
+    step = _clearing_step(arm, C, body is not None, tuple(path.t), config)
+    levels = (
+        clearance.ravel() if body is None else np.append(clearance[:, :C].ravel(), clearance[:, -1])
+    )
     for _ in range(config.clear_iterations):
-        q = basis @ ctrl
-        gaps, circle_grad = gaps_of(q)
-        need = clearance - gaps  # (S, n, C [+ 1])
-        if not np.any(need > config.clear_tolerance):
+        rows = () if body is None else _body_rows(arm, q, body, body_gap, clearance[:, -1])
+        moved, active = step(ctrl, circles.T, levels, *rows)
+        if not active:
             break
-        deepest = need > 0
-        deepest[1:] &= need[1:] >= need[:-1]
-        deepest[:-1] &= need[:-1] >= need[1:]
-        hit = np.argwhere(deepest)  # sorted by sample: its distinct samples without a sort
-        new_row = np.empty(len(hit), bool)
-        new_row[0], new_row[1:] = True, hit[1:, 0] != hit[:-1, 0]
-        rows, at = hit[new_row, 0], np.cumsum(new_row) - 1
-        grad = circle_grad[rows]  # only where constrained
+        ctrl = moved
         if body is not None:
-            body_grad = body_gaps_with_gradient(arm, q[rows], body)[1]
-            grad = np.concatenate([grad, body_grad[:, :, None, :]], axis=2)
-        # d gap / d ctrl[f, j] = B0[i, f] * d gap / d q_j
-        G = (B0[hit[:, 0], :, None] * grad[at, hit[:, 1], hit[:, 2], None, :]).reshape(len(hit), -1)
-        GW = G @ inverse
-        GG = GW @ G.T
-        mean = float(np.add.reduce(np.diagonal(GG))) / len(hit)  # np.mean's sum, without it
-        GG.flat[:: len(hit) + 1] += 1e-6 * mean + 1e-12  # damped in place
-        step = GW.T @ np.linalg.solve(GG, need[tuple(hit.T)])
-        # Capped: the linearisation holds only near the path.
-        step *= min(1.0, config.clear_step / max(float(np.max(np.abs(step))), 1e-12))
-        ctrl[2 : m - 2] += step.reshape(m - 4, -1)
+            q = basis @ ctrl
+            body_gap = body_gaps_below(arm, q, body, clearance[:, -1])
     return BSpline(path.t, ctrl, 3)
+
+
+def _body_rows(
+    arm: Arm, q: np.ndarray, body: Body, gaps: np.ndarray, level: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The body's rows of a clearing step at the samples q (S, n): each link's gap (n x S)
+    and, where it is the deepest of a stretch short of ``level`` (the only rows the step
+    uses), its gradient in q (n n x S, each sample's (link, joint) matrix column-major; zero
+    elsewhere: the exact gradient is a root search per link)."""
+    short = level - gaps  # (S, n)
+    deepest = short > 0
+    deepest[1:] &= short[1:] >= short[:-1]
+    deepest[:-1] &= short[:-1] >= short[1:]
+    rows = np.flatnonzero(deepest.any(axis=1))
+    grad = np.zeros((len(q), arm.n, arm.n))
+    if len(rows):
+        grad[rows] = body_gaps_with_gradient(arm, q[rows], body)[1]
+    return gaps.T, grad.transpose(0, 2, 1).reshape(len(q), -1).T
 
 
 def obstacle_gaps(
@@ -279,25 +258,27 @@ def _circle_kernel(arm: Arm, circles: int, samples: int) -> BufferedFunction:
 
 @lru_cache(maxsize=64)
 def _clearing_step(
-    arm: Arm, circles: int, knots: tuple[float, ...], config: PathConfig
+    arm: Arm, circles: int, body: bool, knots: tuple[float, ...], config: PathConfig
 ) -> BufferedFunction:
-    """One Gauss-Newton step of `clear_path` against ``circles`` circles alone, compiled:
-    ``(ctrl (m x n), circles (3 x C), clearance (n C, link-major)) -> (ctrl after the step,
-    whether any gap was short of the clearance by more than the tolerance)``; the step is
-    taken only where one was (the loop stops where it was not).
+    """One Gauss-Newton step of `clear_path`, compiled: ``(ctrl (m x n), circles (3 x C),
+    clearance (n C link-major, then n for the body), [body gaps (n x S), their gradients
+    (n n x S): `_body_rows`]) -> (ctrl after the step, whether any gap was short of the
+    clearance by more than the tolerance)``; the step is taken only where one was (the loop
+    stops where it was not). The body's gaps come from outside: a root search per link.
 
-    The same step as the loop's with the body, in its primal form: with G the rows of the
-    deepest samples, W the inverse of the bending metric and d the damping,
+    The step in its primal form: with G the rows of the deepest samples, W the inverse of
+    the bending metric and d the damping,
     W G^T (G W G^T + d I)^-1 need = (G^T G + d W^-1)^-1 G^T need. G^T G and G^T need are
     sums over the samples of each sample's rows (its basis row, four coefficients wide,
     times its gaps' gradients), so one function per sample is mapped over them and a
     constant sparse scatter adds them up; the system is banded (cubic B-splines, second
     differences) and solved by a banded Cholesky. The damping, 1e-6 times the mean of
     diag(G W G^T), uses that a row's entry there is its sample's basis row's W-norm times
-    its gap gradient's squared norm. In the last digits it is not the loop's arithmetic:
-    on paths the clearing cannot take out of a circle (dropped after it) the iterates drift
-    apart."""
+    its gap gradient's squared norm. (It replaced numpy's loop over the dual form, whose
+    last digits differ: on paths the clearing cannot take out of a circle, dropped after it,
+    the iterates drift apart.)"""
     n, C, S = arm.n, circles, config.clear_samples
+    R = n * C + (n if body else 0)  # rows per sample
     m = len(knots) - 4
     F, M = m - 4, m * n
     basis = _basis_at(knots, S)
@@ -309,18 +290,22 @@ def _clearing_step(
     leverage = np.einsum("if,fg,ig->i", B0, np.linalg.inv(metric), B0)
 
     # one sample: its shortfalls, and its rows' sums where it is the deepest of a stretch
-    q, centres, clear = ca.SX.sym("q", n), ca.SX.sym("circles", 3, C), ca.SX.sym("clear", n * C)
-    before, after, b = ca.SX.sym("before", n * C), ca.SX.sym("after", n * C), ca.SX.sym("b", 4)
-    gap = ca.vertcat(*link_circle_gaps(arm.model.joint_positions(q), centres))
+    q, centres, clear = ca.SX.sym("q", n), ca.SX.sym("circles", 3, C), ca.SX.sym("clear", R)
+    before, after, b = ca.SX.sym("before", R), ca.SX.sym("after", R), ca.SX.sym("b", 4)
+    body_gap, body_jac = ca.SX.sym("body_gap", n if body else 0), ca.SX.sym("body_jac", n, n)
+    circle_gap = ca.vertcat(ca.SX(0, 1), *link_circle_gaps(arm.model.joint_positions(q), centres))
+    gap = ca.vertcat(circle_gap, body_gap)
+    jac = ca.vertcat(ca.jacobian(circle_gap, q), body_jac if body else ca.SX(0, n))
     short = clear - gap
     deepest = (short > 0) * (short >= before) * (short >= after)
-    jac = ca.jacobian(gap, q)
     rows = jac * ca.repmat(deepest, 1, n)
-    outer, push = ca.mtimes(rows.T, jac), ca.mtimes(rows.T, short)
-    shortfall = ca.Function("shortfall", [q, centres, clear], [short])
+    # (a link with no point over the body's x range has an infinite gap: not a row)
+    outer, push = ca.mtimes(rows.T, jac), ca.mtimes(rows.T, ca.if_else(deepest, short, 0))
+    given = [body_gap] + ([ca.vec(body_jac)] if body else [])
+    shortfall = ca.Function("shortfall", [q, centres, clear, body_gap], [short])
     sums = ca.Function(
         "sample_sums",
-        [q, centres, clear, before, after, b],
+        [q, centres, clear, before, after, b, *given],
         [
             ca.vec(ca.kron(ca.mtimes(b, b.T), outer)),
             ca.kron(b, push),
@@ -342,13 +327,17 @@ def _clearing_step(
     gather = ca.DM(ca.Sparsity.triplet(M, 4 * n * S, p_rows, p_cols), 1.0)
 
     ctrl = ca.MX.sym("ctrl", m, n)
-    circ, level = ca.MX.sym("circles", 3, C), ca.MX.sym("clearance", n * C)
+    circ, level = ca.MX.sym("circles", 3, C), ca.MX.sym("clearance", R)
+    gaps = ca.MX.sym("body_gaps", n if body else 0, S)
+    grads = [ca.MX.sym("body_gradients", n * n, S)] if body else []
     qs = ca.mtimes(ca.DM(basis), ctrl).T  # n x S
     every = [qs, ca.repmat(circ, 1, S), ca.repmat(level, 1, S)]
-    shorts = shortfall.map(S)(*every)  # n C x S
-    edge = ca.DM.ones(n * C, 1) * -np.inf
+    shorts = shortfall.map(S)(*every, gaps)  # R x S
+    edge = ca.DM.ones(R, 1) * -np.inf
     before_, after_ = ca.horzcat(edge, shorts[:, :-1]), ca.horzcat(shorts[:, 1:], edge)
-    blocks, pushes, norms, count = sums.map(S)(*every, before_, after_, ca.DM(window.T))
+    blocks, pushes, norms, count = sums.map(S)(
+        *every, before_, after_, ca.DM(window.T), gaps, *grads
+    )
     free = slice(2 * n, (m - 2) * n)
     system = ca.reshape(ca.mtimes(scatter, ca.vec(blocks)), M, M)[free, free]
     rhs = ca.mtimes(gather, ca.vec(pushes))[free]
@@ -359,8 +348,9 @@ def _clearing_step(
     active = ca.mmax(shorts) > config.clear_tolerance
     step = ca.if_else(active, step, ca.MX.zeros(F * n))
     moved = ctrl + ca.vertcat(ca.MX.zeros(2, n), ca.reshape(step, n, F).T, ca.MX.zeros(2, n))
-    name = f"clearing_step_{n}_{C}_{S}_{m}"
-    return BufferedFunction(compiled(ca.Function(name, [ctrl, circ, level], [moved, active])))
+    name = f"clearing_step_{n}_{C}_{int(body)}_{S}_{m}"
+    inputs = [ctrl, circ, level] + ([gaps, *grads] if body else [])
+    return BufferedFunction(compiled(ca.Function(name, inputs, [moved, active])))
 
 
 def _banded_solve(size: int, band: int) -> ca.Function:
@@ -390,18 +380,6 @@ def _basis_at(knots: tuple[float, ...], samples: int) -> np.ndarray:
     basis = BSpline(np.asarray(knots), np.eye(m), 3)(np.linspace(0.0, 1.0, samples))
     basis.flags.writeable = False
     return basis
-
-
-@lru_cache(maxsize=16)
-def _bending_inverse(m: int, n: int, stiffness: float) -> np.ndarray:
-    """The inverse metric of the push on ``m - 4`` free coefficients of n joints: second
-    differences plus ``stiffness`` times the identity, flattened row-major (coefficient f of
-    joint j is entry ``f * n + j``)."""
-    bending = np.diff(np.eye(m), 2, axis=0)[:, 2 : m - 2]
-    metric = bending.T @ bending + stiffness * np.eye(m - 4)
-    inverse = np.kron(np.linalg.inv(metric), np.eye(n))
-    inverse.flags.writeable = False
-    return inverse
 
 
 class ArcPath:
