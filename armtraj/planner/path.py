@@ -169,11 +169,12 @@ def clear_path(
     # the circles' gaps at every sample in one compiled call; the body's exactly only where
     # they may be short of the clearance (elsewhere a bound above it is all the clearing
     # needs: its exact root search is the costly part)
-    circle_gaps_ = _circle_kernel(arm, C, len(basis))(q.T, circles.T)[0] if C else np.zeros(0)
-    body_gap = body_gaps_below(arm, q, body, clearance[:, -1]) if body is not None else None
-    if (not C or np.all(circle_gaps_.T.reshape(-1, arm.n, C) >= low[:, :C])) and (
-        body_gap is None or np.all(body_gap >= low[:, -1])
-    ):
+    clear = True
+    if C:
+        gaps = _circle_kernel(arm, C, len(basis))(q.T, circles.T)[0]  # n C x S
+        clear = bool(np.all(gaps.T.reshape(-1, arm.n, C) >= low[:, :C]))
+    body_gap = None if body is None else body_gaps_below(arm, q, body, clearance[:, -1])
+    if clear and (body_gap is None or np.all(body_gap >= low[:, -1])):
         return path  # most paths: clear already, no gradient needed
     step = _clearing_step(arm, C, body is not None, tuple(path.t), config)
     levels = (
