@@ -196,8 +196,7 @@ def iter_seed_paths(problem: Problem, cfg: SeedConfig) -> Iterator[np.ndarray]:
     for amp in (0.6, -0.6, 1.2, -1.2, 0.3, -0.3):
         via = mid.copy()
         via[1:] += amp
-        paths.append(np.stack([start, via, goal]))
-        yield paths[-1]
+        yield np.stack([start, via, goal])
 
 
 def _grid_candidates(problem: Problem, grid: JointGrid, line_free: bool) -> Iterator[list[int]]:

@@ -188,9 +188,9 @@ class PlannerConfig:
     speed_bound_room: float | None = 0.003
     #: refine mode: local optima (modes) refined by IPOPT at most, the winner's and the next
     #: hypotheses' in other modes (a refinement cannot leave its start's mode); 1: other
-    #: modes only through the optimised paths (`refine_keeps_optimised`), which found the
-    #: faster answer on 35 of 600 benchmark tasks where a second refinement had found it
-    #: on 3, at a fifth of refine's p95
+    #: modes only through the optimised paths (`refine_keeps_optimised`): against 2 without
+    #: them, alternated on seeds 0, 3 and 5, 35 answers faster, 3 slower (at most +0.56%),
+    #: p95 21-29% lower
     refine_modes: int = 1
     prune_distance: float = 0.03  #: refine ignores circles this far (m) from the predicted path
     speed_rounds: int = 2  #: projection rounds that stretch t_f to bring speeds within limits
