@@ -175,7 +175,8 @@ def _segment_body_minimum(
     slides along the segment as it moves) rather than a segment end or a stationary point.
 
     Along a segment x, y are linear in s in [0, 1], so the gap is a polynomial in s and its
-    minimum lies at an end of the admissible interval or at a real root of its derivative.
+    minimum lies at an end of the admissible interval or at an interior local minimum
+    (`_stationary_minima`).
     """
     a = a.reshape(-1, 2)
     b = b.reshape(-1, 2)
@@ -194,73 +195,87 @@ def _segment_body_minimum(
     s0 = np.where(flat, 0.0, np.clip(s0, 0.0, 1.0))
     s1 = np.where(flat, 1.0, np.clip(s1, 0.0, 1.0))
 
-    poly = np.asarray(body.poly, float)
-    # The gap is linear in s even for a constant profile: pad to at least degree 1.
-    poly = np.concatenate([np.zeros(max(0, 2 - len(poly))), poly])
-    # gap(s) = (a_y + s dy) - P(a_x + s dx), as polynomial coefficients in s per segment.
-    m = len(a)
-    deg = len(poly) - 1
-    coeffs = np.zeros((m, deg + 1))
-    base = np.stack([dx, a[:, 0]], axis=1)  # (x as polynomial in s): dx s + a_x
-    power = np.zeros((m, deg + 1))
-    power[:, -1] = 1.0
-    for k, c in enumerate(poly[::-1]):  # c is the coefficient of x^k
-        if k > 0:
-            power = _poly_mul_linear(power, base)
-        coeffs -= c * power
-    coeffs[:, -2] += b[:, 1] - a[:, 1]
-    coeffs[:, -1] += a[:, 1]
-
-    deriv = coeffs[:, :-1] * np.arange(deg, 0, -1)
-    roots = _batch_real_roots(deriv)
-    roots = np.where((roots >= s0[:, None]) & (roots <= s1[:, None]), roots, s0[:, None])
-    s_all = np.concatenate([np.stack([s0, s1], 1), roots], axis=1)
-    values = _batch_polyval(coeffs, s_all)
+    s_all = np.stack([s0, s1, *_stationary_minima(body, a, b, flat, s0, s1)], axis=1)
+    # the gap at each candidate, from the profile itself (composing the profile with the
+    # segment's line in s loses a few digits: 1e-12 m)
+    x = a[:, :1] + s_all * dx[:, None]
+    values = a[:, 1:] + s_all * (b[:, 1:] - a[:, 1:]) - np.polyval(np.asarray(body.poly, float), x)
     best = values.argmin(axis=1)  # ties go to the range's ends, listed first
-    rows = np.arange(m)
-    sliding = np.zeros(m, bool)
+    rows = np.arange(len(a))
+    sliding = np.zeros(len(a), bool)
     sliding[best < 2] = at_range[rows[best < 2], best[best < 2]]
     return np.where(empty, np.inf, values[rows, best]), s_all[rows, best], sliding & ~empty
 
 
-def _poly_mul_linear(p: np.ndarray, lin: np.ndarray) -> np.ndarray:
-    """Multiply polynomials p (m, d+1, highest first; top coefficient unused) by (u s + v)."""
-    out = np.zeros_like(p)
-    out[:, :-1] += p[:, 1:] * lin[:, :1]
-    out += p * lin[:, 1:]
-    return out
+#: Points of each concave piece's table of the profile's slope (`_concave_pieces`), and the
+#: safeguarded Newton steps from the table's cell: over 100,000 random segments the minima
+#: agree with the roots of the composed polynomial (numpy's eigenvalues) to 3e-12 m, the
+#: rounding of that composition.
+_SLOPE_TABLE = 4097
+_NEWTON_STEPS = 2
 
 
-def _batch_real_roots(coeffs: np.ndarray) -> np.ndarray:
-    """Real parts of the roots of each row's polynomial (NaN where complex or degenerate)."""
-    m, d1 = coeffs.shape
-    deg = d1 - 1
-    out = np.full((m, deg), np.nan)
-    lead = coeffs[:, 0]
-    ok = np.abs(lead) > 1e-14 * np.maximum(np.abs(coeffs).max(1), 1e-300)
-    if deg >= 1 and ok.any():
-        c = coeffs[ok] / lead[ok, None]
-        comp = np.zeros((c.shape[0], deg, deg))
-        comp[:, 0, :] = -c[:, 1:]
-        if deg > 1:
-            comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
-        eig = np.linalg.eigvals(comp)
-        real = np.where(np.abs(eig.imag) < 1e-9, eig.real, np.nan)
-        out[ok] = real
-    bad = ~ok
-    if bad.any():  # lower-degree leading terms: fall back to numpy per row
-        for i in np.flatnonzero(bad):
-            r = np.roots(np.trim_zeros(coeffs[i], "f")) if np.any(coeffs[i]) else []
-            r = [x.real for x in np.atleast_1d(r) if abs(x.imag) < 1e-9]
-            out[i, : len(r)] = r[:deg]
-    return np.nan_to_num(out, nan=-1.0)
+def _stationary_minima(
+    body: Body, a: np.ndarray, b: np.ndarray, flat: np.ndarray, s0: np.ndarray, s1: np.ndarray
+) -> list[np.ndarray]:
+    """Per concave piece of the profile, the segment parameter of the gap's stationary
+    minimum on it, where it lies in [s0, s1] (s0 elsewhere).
+
+    Along a segment of slope k, gap(x) = a_y + k (x - a_x) - P(x): its interior minima are
+    where P'(x) = k with P''(x) < 0, and on a piece where P'' < 0 the slope P' falls, so
+    there is at most one. It is bracketed by a cell of the piece's table of P' and found by
+    Newton's method, bisecting where a step leaves the bracket: a few vector operations per
+    piece instead of the eigenvalues of a companion matrix per segment."""
+    pieces = _concave_pieces(body)
+    if pieces is None:
+        return []
+    xs, slopes, d1, d2 = pieces
+    dx = b[:, 0] - a[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(flat, np.inf, (b[:, 1] - a[:, 1]) / dx)[:, None]  # (m, 1)
+    has = (k <= slopes[:, 0]) & (k >= slopes[:, -1])  # (m, pieces)
+    cell = np.stack([np.searchsorted(-row, -k[:, 0]) for row in slopes], axis=1)
+    cell = np.clip(cell, 1, _SLOPE_TABLE - 1)
+    piece = np.arange(len(xs))
+    lo, hi = xs[piece, cell - 1], xs[piece, cell]
+    g_lo, g_hi = slopes[piece, cell - 1] - k, slopes[piece, cell] - k
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.where(has, lo + (hi - lo) * g_lo / (g_lo - g_hi), lo)
+        for _ in range(_NEWTON_STEPS):
+            g = np.polyval(d1, x) - k
+            lo, hi = np.where(g > 0, x, lo), np.where(g < 0, x, hi)
+            step = x - g / np.polyval(d2, x)
+            x = np.where((step >= lo) & (step <= hi), step, 0.5 * (lo + hi))
+        s = (x - a[:, :1]) / dx[:, None]
+    inside = has & (s >= s0[:, None]) & (s <= s1[:, None])
+    return list(np.where(inside, s, s0[:, None]).T)
 
 
-def _batch_polyval(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
-    out = np.zeros_like(s)
-    for k in range(coeffs.shape[1]):
-        out = out * s + coeffs[:, k : k + 1]
-    return out
+@lru_cache(maxsize=64)
+def _concave_pieces(body: Body) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The stretches of the profile's x range where P'' < 0, each with a table of its points
+    and of P' at them, (pieces, `_SLOPE_TABLE`) each, and the coefficients of P' and P''
+    (None where the profile has no such stretch: a line or convex)."""
+    poly = np.asarray(body.poly, float)
+    d1, d2 = np.polyder(poly), np.polyder(poly, 2)
+    if len(poly) < 3 or not np.any(d2):
+        return None
+    lo, hi = body.x_range
+    roots = np.roots(d2) if len(d2) > 1 else np.zeros(0)
+    real = roots[np.abs(roots.imag) < 1e-12].real
+    inner = np.sort(real[(real > lo) & (real < hi)])
+    ends = np.concatenate([[lo], inner, [hi]])
+    xs = [
+        np.linspace(u, v, _SLOPE_TABLE)
+        for u, v in zip(ends[:-1], ends[1:], strict=True)
+        if np.polyval(d2, 0.5 * (u + v)) < 0
+    ]
+    if not xs:
+        return None
+    tables = np.stack(xs), np.polyval(d1, np.stack(xs)), d1, d2
+    for table in tables:
+        table.flags.writeable = False
+    return tables
 
 
 def body_segments(arm: Arm, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
