@@ -375,22 +375,32 @@ def test_answers_keep_the_clearance_at_their_knots(mode):
         assert traj.t_f <= 1.01 * solve(problem, starts=4).t_f
 
 
-def test_refine_keeps_an_optimised_path_where_ipopt_stays_in_a_slower_basin():
+@pytest.mark.parametrize("optimised", ["start", "after"])
+def test_refine_keeps_an_optimised_path_where_ipopt_stays_in_a_slower_basin(optimised):
     """Paper case 2: IPOPT from the projection of the network's path ends in that path's
     basin, 0.03% over the exact 4-start optimum. The third head's path optimised for its
-    own timing, as `project` plans it, bends the elbow into a basin 2.3% faster: `refine`
-    keeps that answer, as fast as `project`'s, and says why IPOPT's was not kept."""
+    own timing, as `project` plans it, bends the elbow into a basin 2.3% faster. Whether
+    IPOPT starts from the projections of the optimised paths ("start") or they are
+    projected after it ("after"), `refine` answers as fast as `project` and says why IPOPT's
+    answer was not kept; with neither ("off") it ends in the slower basin."""
     problem = load_case(2)
-    planner = Planner(None, PlannerConfig(fallback=False))
+    planner = Planner(None, PlannerConfig(fallback=False, refine_optimised=optimised))
     kept, projected = planner.plan(problem, "refine"), planner.plan(problem, "project")
     assert kept.status == "ok" and verify(problem, kept).feasible
     assert kept.t_f == projected.t_f and kept.plan.source == projected.plan.source
     assert kept.plan.source.endswith("+optimised") and kept.iterations > 0
-    assert "slower than the projection of" in kept.plan.refine_rejected
-    alone = Planner(None, PlannerConfig(fallback=False, refine_keeps_optimised=False))
+    assert kept.plan.refine_rejected
+    if optimised == "after":
+        assert "slower than the projection of" in kept.plan.refine_rejected
+    alone = Planner(None, PlannerConfig(fallback=False, refine_optimised="off"))
     ipopt = alone.plan(problem, "refine")
     assert ipopt.status == "ok" and ipopt.method == "refined"
     assert kept.t_f < 0.98 * ipopt.t_f
+
+
+def test_refine_optimised_is_one_of_its_settings():
+    with pytest.raises(ValueError, match="refine_optimised"):
+        PlannerConfig(refine_optimised="before")
 
 
 def test_a_candidate_that_cuts_the_margin_is_cleared_again():
@@ -586,7 +596,7 @@ def _counting_second_solves(monkeypatch, index: int) -> tuple[Problem, Planner, 
     monkeypatch.setattr(
         pipeline, "resolve_with_body", lambda *a, **k: resolved.append(1) or resolve(*a, **k)
     )
-    config = PlannerConfig(fallback=False, refine_keeps_optimised=False)
+    config = PlannerConfig(fallback=False, refine_optimised="off")
     return problem, Planner(None, config), resolved
 
 

@@ -34,9 +34,9 @@
    optimum of a task limited by speed alone). Otherwise it warm-starts the exact OCP (a
    solver built once per structure and reused) and runs at most ``refine_iterations`` IPOPT
    iterations; an iterate whose speed bulges over its limit between nodes is stretched and
-   projected like a candidate. IPOPT stays in its start's basin: the paths are then
-   optimised as in ``project`` mode, and the projection of one faster than IPOPT's answer
-   is the answer (``refine_keeps_optimised``).
+   projected like a candidate. Its start is the fastest projection that passed, the
+   projections of the paths optimised as in ``project`` mode among them
+   (``refine_optimised``): IPOPT stays in its start's basin, and the optimiser can leave it.
    IPOPT first solves without the body's rows (`solve_body_lazily`); where that answer sinks
    into the body's clearance, its path is planned as a ``project`` hypothesis, and kept
    where it comes within `OUT_OF_BODY_WITHIN` of the sunk answer's t_f; only otherwise
@@ -104,6 +104,8 @@ from armtraj.problem import Problem
 from armtraj.trajectory import Guess, Trajectory
 
 MODES = ("raw", "project", "refine")
+#: How `refine` uses the paths `project` optimises (`PlannerConfig.refine_optimised`).
+REFINE_OPTIMISED = ("start", "after", "off")
 
 #: IPOPT options for a start that is already feasible and near-optimal: a small barrier
 #: parameter and bound pushes keep IPOPT from pushing the iterate back into the interior, and
@@ -124,6 +126,10 @@ REFINE_IPOPT = {
     "acceptable_tol": 1e-3,
     "acceptable_constr_viol_tol": 1e-8,
     "acceptable_iter": 5,
+    # MUMPS's solves taken as they come, without IPOPT's residual test and iterative
+    # refinement: the KKT solves are 80% of a refinement; alternated on seeds 0, 3 and 5 the
+    # same iterations on all but a few, p95 8-9% lower, two answers 0.08 and 0.15% slower
+    "fast_step_computation": "yes",
 }
 
 
@@ -171,13 +177,17 @@ class PlannerConfig:
     #: project mode: the modes (ways round the circles) whose fastest retimed path is
     #: optimised for its own timing (`PathOptimiser`), each then one more hypothesis: the
     #: network's paths are close to an optimum's, not at it, and what the projection loses is
-    #: mostly the path's shape (refine starts IPOPT from the paths as predicted: from the
-    #: optimised ones it came out slower and farther from the optimum)
+    #: mostly the path's shape
     optimise_paths: int = 2
-    #: refine mode: the optimised paths planned as in project mode too, after IPOPT, and
-    #: the answer where one is faster than IPOPT's (IPOPT stays in its start's basin, the
-    #: optimiser can leave it)
-    refine_keeps_optimised: bool = True
+    #: refine mode, the optimised paths (IPOPT stays in its start's basin, the optimiser can
+    #: leave it): "start", projected with the others before IPOPT, which starts from the
+    #: fastest projection that passed; "after", IPOPT from the paths as predicted, and an
+    #: optimised path's projection the answer where it is faster than IPOPT's; "off": only
+    #: where no projection of the paths as predicted passed.
+    #: "start" against "after", alternated on seeds 0, 3 and 5: p95 10-18% lower, mean
+    #: 9-17%, 8 answers faster (up to 0.90%) and 12 slower (up to 0.85%), the sums of t_f
+    #: within 0.04%
+    refine_optimised: str = "start"
     pathopt: PathOptConfig = PathOptConfig()  #: the path optimiser's objective and budget
     #: hypotheses projected and checked at most, in order of their retimed t_f
     projections: int = 3
@@ -188,7 +198,7 @@ class PlannerConfig:
     speed_bound_room: float | None = 0.003
     #: refine mode: local optima (modes) refined by IPOPT at most, the winner's and the next
     #: hypotheses' in other modes (a refinement cannot leave its start's mode); 1: other
-    #: modes only through the optimised paths (`refine_keeps_optimised`): against 2 without
+    #: modes only through the optimised paths (`refine_optimised`): against 2 without
     #: them, alternated on seeds 0, 3 and 5, 35 answers faster, 3 slower (at most +0.56%),
     #: p95 21-29% lower
     refine_modes: int = 1
@@ -224,6 +234,8 @@ class PlannerConfig:
             raise ValueError("PlannerConfig: heads must be positive (or None), grid_paths >= 0")
         if self.optimise_paths < 0:
             raise ValueError("PlannerConfig.optimise_paths: must be >= 0")
+        if self.refine_optimised not in REFINE_OPTIMISED:
+            raise ValueError(f"PlannerConfig.refine_optimised: one of {REFINE_OPTIMISED}")
         if self.speed_bound_room is not None and not self.speed_bound_room >= 0:
             raise ValueError("PlannerConfig.speed_bound_room: must be >= 0 (or None)")
         if self.projections < 1 or self.refine_modes < 1:
@@ -709,7 +721,8 @@ class Planner:
         # of the final t_f. A path with no timing within the limits goes last, unretimed.
         timed.sort(key=lambda item: math.inf if item[0] is None else item[0].t_f)
         stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
-        if mode == "project" and not bounded:  # refine's IPOPT moves the path itself
+        optimised_first = mode == "project" or self.config.refine_optimised == "start"
+        if optimised_first and not bounded:
             timed = self._with_optimised_paths(problem, timed, stages)
         first: tuple[Guess, _Candidate] | None = None
         best: tuple[Guess, _Candidate] | None = None
@@ -741,8 +754,11 @@ class Planner:
         if best is None:
             # None passed: IPOPT from a projection that fails the check failed on all 29
             # such refinements of the benchmark (27 at its iteration cap, 250-510 ms each);
-            # the optimised paths, then the certificate, the rescue and the fallback follow
-            return found if bounded else self._or_optimised(problem, timed, found, retimed, stages)
+            # the optimised paths (where not projected already), then the certificate, the
+            # rescue and the fallback follow
+            if bounded or optimised_first:
+                return found
+            return self._or_optimised(problem, timed, found, retimed, stages)
         squeezed = self._squeezed(problem, projected, found, stages)
         if squeezed is not None:
             return squeezed  # at the speed bound: nothing for IPOPT to find
@@ -755,7 +771,7 @@ class Planner:
             refined = self._refined_other_modes(
                 problem, timed, done, winner, refined, retimed, stages
             )
-        if bounded or not self.config.refine_keeps_optimised:
+        if bounded or self.config.refine_optimised != "after":
             return refined
         return self._or_optimised(problem, timed, refined, retimed, stages)
 
