@@ -721,7 +721,8 @@ class Planner:
         # of the final t_f. A path with no timing within the limits goes last, unretimed.
         timed.sort(key=lambda item: math.inf if item[0] is None else item[0].t_f)
         stages["retime_s"] = stages.get("retime_s", 0.0) + time.perf_counter() - t0
-        optimised_first = mode == "project" or self.config.refine_optimised == "start"
+        start = mode == "refine" and self.config.refine_optimised == "start"
+        optimised_first = mode == "project" or start
         if optimised_first and not bounded:
             timed = self._with_optimised_paths(problem, timed, stages)
         first: tuple[Guess, _Candidate] | None = None
