@@ -265,14 +265,15 @@ def _concave_pieces(body: Body) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     real = roots[np.abs(roots.imag) < 1e-12].real
     inner = np.sort(real[(real > lo) & (real < hi)])
     ends = np.concatenate([[lo], inner, [hi]])
-    xs = [
+    pieces = [
         np.linspace(u, v, _SLOPE_TABLE)
         for u, v in zip(ends[:-1], ends[1:], strict=True)
         if np.polyval(d2, 0.5 * (u + v)) < 0
     ]
-    if not xs:
+    if not pieces:
         return None
-    tables = np.stack(xs), np.polyval(d1, np.stack(xs)), d1, d2
+    xs = np.stack(pieces)
+    tables = xs, np.polyval(d1, xs), d1, d2
     for table in tables:
         table.flags.writeable = False
     return tables
